@@ -78,7 +78,7 @@ fn inference(c: &mut Criterion) {
     c.bench_function("policy_act", |b| {
         b.iter(|| {
             i = (i + 1) % obs.len();
-            black_box(p.act(black_box(&obs[i])).expect("inference"))
+            black_box(p.act(black_box(&obs[i]), [4.71, 0.0]).expect("inference"))
         })
     });
     // The whole arm step the flight loop does: kinematics → ξ → act.
@@ -96,7 +96,7 @@ fn inference(c: &mut Criterion) {
                 target_xz_m: [0.15, -0.12],
             };
             let obs = Observation::build(ObservationKind::Paper, &arm, &state).expect("finite");
-            black_box(p.act(black_box(&obs)).expect("inference"))
+            black_box(p.act(black_box(&obs), [4.71, 0.0]).expect("inference"))
         })
     });
 }

@@ -206,8 +206,21 @@ impl ArmPolicy {
         }
     }
 
-    /// Joint set-points [η₁d, η₂d] (rad) for observation `obs`.
-    pub fn act(&mut self, obs: &Observation) -> Result<[f64; 2], PolicyError> {
+    /// Joint set-points [η₁d, η₂d] (rad) for observation `obs`, given the set-points of
+    /// the previous policy period (`previous_rad`; an increment model moves from them, an
+    /// absolute one ignores them).
+    pub fn act(
+        &mut self,
+        obs: &Observation,
+        previous_rad: [f64; 2],
+    ) -> Result<[f64; 2], PolicyError> {
+        let a = self.action(obs)?;
+        Ok(self.spec.setpoint_rad(a, previous_rad))
+    }
+
+    /// The actor's output `a ∈ [−1, 1]²` for observation `obs` (normalised, run, checked
+    /// finite), before the action mapping.
+    pub fn action(&mut self, obs: &Observation) -> Result<[f32; 2], PolicyError> {
         let expected = self.spec.observation.kind;
         if obs.kind() != expected {
             return Err(PolicyError::ObservationKind {
@@ -219,8 +232,7 @@ impl ArmPolicy {
         // On the stack: 48 bytes, no allocation.
         let mut input = [0.0f32; MAX_LEN];
         self.spec.normalise_into(obs.as_slice(), &mut input[..n]);
-        let a = self.forward_normalised(&input[..n])?;
-        Ok(self.spec.setpoint_rad(a))
+        self.forward_normalised(&input[..n])
     }
 }
 
@@ -282,11 +294,11 @@ pub(crate) mod tests {
         let mut p = ArmPolicy::from_bytes(&bytes, spec.clone(), Path::new("mem.onnx")).unwrap();
         let raw = [0.1f32, 0.02, -0.12, 0.1, -0.2, 0.15, -0.1];
         let obs = Observation::from_slice(ObservationKind::Paper, &raw).unwrap();
-        let q = p.act(&obs).unwrap();
+        let q = p.act(&obs, [0.0; 2]).unwrap();
         let mut n = [0.0f32; 7];
         spec.normalise_into(&raw, &mut n);
         let a = onnx::forward(&layers, &n).unwrap();
-        let want = spec.setpoint_rad([a[0], a[1]]);
+        let want = spec.setpoint_rad([a[0], a[1]], [0.0; 2]);
         assert!(
             (q[0] - want[0]).abs() < 1e-4 && (q[1] - want[1]).abs() < 1e-4,
             "{q:?} {want:?}"
@@ -298,7 +310,7 @@ pub(crate) mod tests {
         // The wrong observation kind is refused, not silently truncated.
         let ext = Observation::from_slice(ObservationKind::Extended, &[0.0; 12]).unwrap();
         assert!(matches!(
-            p.act(&ext),
+            p.act(&ext, [0.0; 2]),
             Err(PolicyError::ObservationKind { .. })
         ));
     }
@@ -426,8 +438,8 @@ pub(crate) mod tests {
         let x: Vec<f32> = (0..12).map(|_| r()).collect();
         let obs = Observation::from_slice(ObservationKind::Extended, &x).unwrap();
         let a = onnx::forward(&layers, &x).unwrap();
-        let want = spec.setpoint_rad([a[0], a[1]]);
-        let got = p.act(&obs).unwrap();
+        let want = spec.setpoint_rad([a[0], a[1]], [0.0; 2]);
+        let got = p.act(&obs, [0.0; 2]).unwrap();
         assert!((got[0] - want[0]).abs() < 1e-4 && (got[1] - want[1]).abs() < 1e-4);
     }
 
@@ -439,6 +451,9 @@ pub(crate) mod tests {
         let mut p =
             ArmPolicy::from_bytes(&bytes, example(sha256_hex(&bytes)), Path::new("m")).unwrap();
         let obs = Observation::from_slice(ObservationKind::Paper, &[0.0; 7]).unwrap();
-        assert!(matches!(p.act(&obs), Err(PolicyError::BadOutput { .. })));
+        assert!(matches!(
+            p.act(&obs, [0.0; 2]),
+            Err(PolicyError::BadOutput { .. })
+        ));
     }
 }

@@ -340,7 +340,7 @@ mod tests {
             ArmPolicy::from_bytes(&bytes, spec, std::path::Path::new("nan.onnx")).unwrap();
         let obs = Observation::from_slice(ObservationKind::Paper, &[0.1; 7]).unwrap();
         let mut s = shield();
-        let proposal = policy.act(&obs);
+        let proposal = policy.act(&obs, [0.0; 2]);
         let out = s.step(proposal.as_ref().copied(), HANGING, 0.02);
         assert_eq!(out.goal_rad, Some(HANGING));
         match out.fallback {

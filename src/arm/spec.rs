@@ -4,8 +4,11 @@
 //! - the ONNX graph's input/output names and shapes (`-1` = a dynamic batch dimension);
 //! - the observation kind (paper ξ or extended, [`super::observation`]) and its
 //!   per-element normalisation `n_i = (ξ_i − offset_i) / scale_i`;
-//! - the action mapping: the actor's output `a ∈ [−1, 1]²` (tanh) becomes the joint
-//!   set-point `η_d = mid + half_range · a`, rad, which must lie within the joint limits;
+//! - the action mapping ([`ActionMode`]): the actor's output `a ∈ [−1, 1]²` (tanh) becomes
+//!   the joint set-point `η_d = mid + half_range · a`, rad, within the joint limits (the
+//!   paper's absolute set-points), or moves the previous set-point by
+//!   `a · max_rate_rad_s · period_s` (a bounded joint-rate command); and the period the
+//!   policy was trained at, which is the period it is run at;
 //! - how it was trained (command, seed, episodes, wall time, git revision), the sha256 of
 //!   the .onnx file, and the evaluation figures of issue #8's acceptance.
 //!
@@ -41,10 +44,68 @@ pub struct ObservationSpec {
     pub scale: Vec<f32>,
 }
 
-/// Policy output in [−1, 1] → joint set-point `mid_rad + half_range_rad · a`.
+/// How an action in [−1, 1]² becomes the servos' joint set-points.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum ActionMode {
+    /// The paper's: the action is the set-point, `mid_rad + half_range_rad · a`.
+    #[default]
+    Absolute,
+    /// The set-point moves by `a · max_rate_rad_s · period_s` from the previous set-point
+    /// each period (a bounded joint-rate command), clamped to the joint limits.
+    #[serde(rename_all = "snake_case")]
+    Increment { max_rate_rad_s: f64 },
+}
+
+impl ActionMode {
+    /// The command-line spelling (`absolute`, `increment:R`).
+    pub fn name(&self) -> String {
+        match self {
+            ActionMode::Absolute => "absolute".into(),
+            ActionMode::Increment { max_rate_rad_s } => format!("increment:{max_rate_rad_s}"),
+        }
+    }
+}
+
+impl std::str::FromStr for ActionMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "absolute" {
+            return Ok(ActionMode::Absolute);
+        }
+        if let Some(r) = s.strip_prefix("increment:") {
+            let max_rate_rad_s: f64 = r
+                .parse()
+                .map_err(|_| format!("`{s}`: the rate after `increment:` must be a number"))?;
+            if max_rate_rad_s.is_finite() && max_rate_rad_s > 0.0 {
+                return Ok(ActionMode::Increment { max_rate_rad_s });
+            }
+            return Err(format!("`{s}`: the rate must be > 0 rad/s"));
+        }
+        Err(format!(
+            "unknown action mode `{s}` (absolute, increment:RATE_RAD_S)"
+        ))
+    }
+}
+
+/// The period the policies of format 1 without `period_s` were trained at (the training
+/// environment's 50 ms step), s.
+pub const DEFAULT_POLICY_PERIOD_S: f64 = 0.05;
+
+fn default_period_s() -> f64 {
+    DEFAULT_POLICY_PERIOD_S
+}
+
+/// Policy output in [−1, 1] → joint set-point ([`ActionMode`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ActionSpec {
+    /// Absent in older specs: absolute.
+    #[serde(default)]
+    pub mode: ActionMode,
+    /// The control period the policy was trained at (and is run at), s.
+    #[serde(default = "default_period_s")]
+    pub period_s: f64,
     pub mid_rad: [f64; 2],
     pub half_range_rad: [f64; 2],
 }
@@ -61,6 +122,8 @@ impl ActionSpec {
         let (m0, h0) = f(0);
         let (m1, h1) = f(1);
         Self {
+            mode: ActionMode::Absolute,
+            period_s: DEFAULT_POLICY_PERIOD_S,
             mid_rad: [m0, m1],
             half_range_rad: [h0, h1],
         }
@@ -325,6 +388,25 @@ impl PolicySpec {
                 ));
             }
         }
+        if !(self.action.period_s.is_finite()
+            && self.action.period_s >= 0.005
+            && self.action.period_s <= 0.5)
+        {
+            return Err(invalid(
+                "action.period_s",
+                self.action.period_s,
+                "a period of 0.005..=0.5 s",
+            ));
+        }
+        if let ActionMode::Increment { max_rate_rad_s } = self.action.mode {
+            if !(max_rate_rad_s.is_finite() && max_rate_rad_s > 0.0 && max_rate_rad_s <= 10.0) {
+                return Err(invalid(
+                    "action.mode.max_rate_rad_s",
+                    max_rate_rad_s,
+                    "a rate > 0 and ≤ 10 rad/s",
+                ));
+            }
+        }
         let sha = &self.onnx_sha256;
         if sha.len() != 64 || !sha.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f')) {
             return Err(invalid("onnx_sha256", sha, "64 lowercase hex digits"));
@@ -351,10 +433,29 @@ impl PolicySpec {
         Ok(())
     }
 
-    /// The joint set-points for policy output `a`: [`ActionSpec::map`], then clamped into
-    /// the joint limits (which also absorbs the rounding of `mid ± half_range`).
-    pub fn setpoint_rad(&self, a: [f32; 2]) -> [f64; 2] {
-        let m = self.action.map(a);
+    /// The joint set-points for policy output `a`, given the set-points of the previous
+    /// period (`previous_rad`, used by [`ActionMode::Increment`]): [`ActionSpec::map`] or
+    /// the bounded increment, then clamped into the joint limits (which also absorbs the
+    /// rounding of `mid ± half_range`). A non-finite `a` component moves nothing
+    /// (increment) or is clamped like any other value (absolute: NaN → the limit's min; the
+    /// policy already refuses non-finite outputs before this).
+    pub fn setpoint_rad(&self, a: [f32; 2], previous_rad: [f64; 2]) -> [f64; 2] {
+        let m = match self.action.mode {
+            ActionMode::Absolute => self.action.map(a),
+            ActionMode::Increment { max_rate_rad_s } => {
+                let d = max_rate_rad_s * self.action.period_s;
+                let step = |i: usize| {
+                    let u = f64::from(a[i]);
+                    let u = if u.is_finite() {
+                        u.clamp(-1.0, 1.0)
+                    } else {
+                        0.0
+                    };
+                    previous_rad[i] + u * d
+                };
+                [step(0), step(1)]
+            }
+        };
         let lim = &self.joint_limits;
         [
             m[0].clamp(lim.min_rad[0], lim.max_rad[0]),
@@ -511,6 +612,61 @@ pub(crate) mod tests {
         let mut s = ok();
         s.evaluation.as_mut().unwrap().ratio = f64::NAN;
         assert_eq!(key_of(s.validate().unwrap_err()), "evaluation");
+
+        let mut s = ok();
+        s.action.period_s = 0.0;
+        assert_eq!(key_of(s.validate().unwrap_err()), "action.period_s");
+
+        let mut s = ok();
+        s.action.mode = ActionMode::Increment {
+            max_rate_rad_s: f64::INFINITY,
+        };
+        assert_eq!(
+            key_of(s.validate().unwrap_err()),
+            "action.mode.max_rate_rad_s"
+        );
+    }
+
+    #[test]
+    fn given_a_spec_without_mode_or_period_then_it_reads_as_absolute_at_50_ms() {
+        let mut v: serde_json::Value = serde_json::from_str(&ok().to_json()).unwrap();
+        let action = v["action"].as_object_mut().unwrap();
+        action.remove("mode");
+        action.remove("period_s");
+        let s: PolicySpec = serde_json::from_value(v).unwrap();
+        assert_eq!(s.action.mode, ActionMode::Absolute);
+        assert_eq!(s.action.period_s, DEFAULT_POLICY_PERIOD_S);
+    }
+
+    #[test]
+    fn given_an_increment_spec_then_the_setpoint_moves_by_at_most_rate_times_period() {
+        let mut s = ok();
+        s.action.mode = ActionMode::Increment {
+            max_rate_rad_s: 0.4,
+        };
+        s.action.period_s = 0.05;
+        s.validate().unwrap();
+        let json = s.to_json();
+        assert!(
+            json.contains("\"increment\"") && json.contains("max_rate_rad_s"),
+            "{json}"
+        );
+        let back: PolicySpec = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.action, s.action);
+        let prev = [4.71, 0.3];
+        let q = s.setpoint_rad([1.0, -0.5], prev);
+        assert!((q[0] - (4.71 + 0.02)).abs() < 1e-12, "{q:?}");
+        assert!((q[1] - (0.3 - 0.01)).abs() < 1e-12, "{q:?}");
+        // Saturated actions move by the bound; a NaN component holds that joint.
+        let q = s.setpoint_rad([7.0, f32::NAN], prev);
+        assert!((q[0] - 4.73).abs() < 1e-12 && q[1] == 0.3, "{q:?}");
+        // At a limit the increment is clamped.
+        let lim = s.joint_limits.clone();
+        let q = s.setpoint_rad([-1.0, 1.0], [lim.min_rad[0], lim.max_rad[1]]);
+        assert_eq!(q, [lim.min_rad[0], lim.max_rad[1]]);
+        "increment:abc".parse::<ActionMode>().unwrap_err();
+        assert_eq!("increment:0.4".parse::<ActionMode>(), Ok(s.action.mode));
+        assert_eq!(s.action.mode.name(), "increment:0.4");
     }
 
     #[test]
@@ -519,13 +675,13 @@ pub(crate) mod tests {
         let lim = &s.joint_limits;
         // Within the limits after the final clamp (mid ± half can round an ulp either way).
         for (a, edge) in [(-1.0, lim.min_rad), (1.0, lim.max_rad)] {
-            let q = s.setpoint_rad([a, a]);
+            let q = s.setpoint_rad([a, a], [0.0; 2]);
             for i in 0..2 {
                 assert!((lim.min_rad[i]..=lim.max_rad[i]).contains(&q[i]), "{q:?}");
                 assert!((q[i] - edge[i]).abs() < 1e-12, "{q:?}");
             }
         }
-        let past = s.setpoint_rad([1.5, -1.5]);
+        let past = s.setpoint_rad([1.5, -1.5], [0.0; 2]);
         assert!(past[0] <= lim.max_rad[0] && past[1] >= lim.min_rad[1]);
         assert_eq!(s.action.map([5.0, -5.0]), s.action.map([1.0, -1.0]));
         let mid = s.action.map([0.0, 0.0]);

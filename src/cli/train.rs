@@ -39,6 +39,11 @@ pub struct TrainArgs {
     /// Not in the paper: reward per radian of set-point change per step (≤ 0; 0 = eq. 16).
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub beta_setpoint: f64,
+    /// How an action becomes joint set-points: `absolute` (the paper: the set-points
+    /// themselves, spanning the joint limits) or `increment:R` (a step of at most R rad/s ·
+    /// the 50 ms period from the previous set-point).
+    #[arg(long, default_value = "absolute")]
+    pub action: String,
     /// Evaluate this model (ONNX Runtime) instead of training.
     #[arg(long)]
     pub eval: Option<PathBuf>,
@@ -122,9 +127,12 @@ pub fn evaluate_model(
     let mut policy = ArmPolicy::load(model, &json)
         .with_context(|| format!("loading the policy {}", model.display()))?;
     let spec = policy.spec().clone();
+    // The environment the model was trained in: its joint limits, action mapping and period.
     let env = EnvConfig {
         joint1_rad: [spec.joint_limits.min_rad[0], spec.joint_limits.max_rad[0]],
         joint2_rad: [spec.joint_limits.min_rad[1], spec.joint_limits.max_rad[1]],
+        action: spec.action.mode,
+        control_period_s: spec.action.period_s,
         ..EnvConfig::default()
     };
     let mut cfg = EvalConfig {
@@ -135,8 +143,12 @@ pub fn evaluate_model(
         cfg.episode_steps = n.max(1);
     }
     let kind = spec.observation.kind;
+    // The raw action: the environment maps it with the spec's mode (the same formula as
+    // `PolicySpec::setpoint_rad`, which the flight runtime uses, tested in both crates).
     eval::evaluate(&cfg, kind, |o: &osprey::arm::Observation| {
-        policy.act(o).map(Command::Setpoint)
+        policy
+            .action(o)
+            .map(|a| Command::Action([f64::from(a[0]), f64::from(a[1])]))
     })
     .map_err(|e| anyhow::anyhow!("{e}"))
 }
@@ -176,7 +188,10 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     let mut cfg = TrainConfig::new(args.episodes, args.seed);
     cfg.observation = kind;
     cfg.env.beta = [b1, b2];
-    cfg.env.action = ActionMode::Absolute;
+    cfg.env.action = args
+        .action
+        .parse::<ActionMode>()
+        .map_err(|e| anyhow::anyhow!("--action {}: {e}", args.action))?;
     cfg.env.beta_setpoint_per_rad = args.beta_setpoint;
     cfg.checkpoint_dir = args.checkpoints.clone();
     let mut command = format!(
@@ -191,6 +206,7 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     if args.beta_setpoint != 0.0 {
         command.push_str(&format!(" --beta-setpoint {}", args.beta_setpoint));
     }
+    command.push_str(&format!(" --action {}", cfg.env.action.name()));
     eprintln!("{command}");
     let bar = indicatif::ProgressBar::new(args.episodes as u64);
     bar.set_style(
@@ -258,7 +274,11 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
             offset: scaling.offset,
             scale: scaling.scale,
         },
-        action: ActionSpec::spanning(&limits),
+        action: ActionSpec {
+            mode: cfg.env.action,
+            period_s: cfg.env.control_period_s,
+            ..ActionSpec::spanning(&limits)
+        },
         joint_limits: limits,
         training: TrainingSpec {
             command,

@@ -9,7 +9,12 @@
 //!
 //! Unlike the inverse kinematics, which computes one goal when the task starts, the policy
 //! is closed-loop: its observation contains the arm's present pose and the pitch the arm's
-//! motion causes, so it is asked again on every tick.
+//! motion causes, so it is asked again and again — once per the period it was trained at
+//! (`action.period_s` in its spec, 50 ms), on the first tick at or after that period; the
+//! ticks in between keep its last goal. Running it faster than it was trained would change
+//! what an action means for an increment model (a bounded step per period) and present
+//! the network with a loop it never saw. An increment model moves from the last goal it
+//! produced; a new reach (or a gap of more than a few periods) starts from the present pose.
 //!
 //! [`load`] is the start-up check: a config that names a policy gets it loaded and checked
 //! against its spec (file present, sha256, names, shapes) before any device is opened, and
@@ -74,7 +79,10 @@ pub struct PolicyGoals {
     shield: Shield,
     geometry: ArmGeometry,
     shoulder_b_m: Vector3<f64>,
-    last: Option<Stamp>,
+    /// The last tick of a reach this source saw.
+    last_tick: Option<Stamp>,
+    /// When the policy last ran, and the set-points it (through the shield) produced.
+    last_run: Option<(Stamp, [f64; 2])>,
     benched: bool,
 }
 
@@ -86,8 +94,13 @@ impl std::fmt::Debug for PolicyGoals {
     }
 }
 
-/// A tick's `dt` when there was no previous policy tick: one nominal mocap period.
+/// A tick's `dt` when there was no previous policy run: one nominal mocap period.
 const FIRST_DT_S: f64 = 1.0 / 120.0;
+/// A gap between reach ticks longer than this many policy periods starts a new reach.
+const NEW_REACH_PERIODS: f64 = 4.0;
+/// Ticks run the policy when the period has elapsed within this margin (tick stamps jitter;
+/// at 120 Hz a 50 ms period is six ticks, not seven).
+const PERIOD_MARGIN_S: f64 = 1e-3;
 
 impl PolicyGoals {
     /// The shield's limits are the tighter of the config's joints and the model's spec.
@@ -99,7 +112,8 @@ impl PolicyGoals {
             shield: Shield::new(limits),
             geometry: ArmGeometry::from_vehicle(&cfg.vehicle),
             shoulder_b_m: Vector3::from(cfg.vehicle.arm_mount_b_m),
-            last: None,
+            last_tick: None,
+            last_run: None,
             benched: false,
         })
     }
@@ -134,8 +148,29 @@ impl ArmGoalSource for PolicyGoals {
                 policy: None,
             };
         }
-        let dt = self.last.map_or(FIRST_DT_S, |l| now.secs_since(l));
-        self.last = Some(now);
+        let period = self.policy.spec().action.period_s;
+        if self
+            .last_tick
+            .is_none_or(|l| now.secs_since(l) > NEW_REACH_PERIODS * period)
+        {
+            // A new reach: the shield's rate limit starts from the present pose too.
+            self.last_run = None;
+            self.shield.reset();
+        }
+        self.last_tick = Some(now);
+        if let Some((at, _)) = self.last_run {
+            if now.secs_since(at) < period - PERIOD_MARGIN_S {
+                // Between policy periods: the servos keep the last goal.
+                return TrackStep {
+                    goal_rad: None,
+                    policy: None,
+                };
+            }
+        }
+        let dt = self
+            .last_run
+            .map_or(FIRST_DT_S, |(at, _)| now.secs_since(at));
+        let previous = self.last_run.map_or(arm.present_rad, |(_, q)| q);
         let rel = target_b_m - self.shoulder_b_m;
         let state = ArmState {
             pitch_rad: arm.pitch_rad,
@@ -146,7 +181,7 @@ impl ArmGoalSource for PolicyGoals {
         };
         let kind = self.policy.spec().observation.kind;
         let (obs, proposal) = match Observation::build(kind, &self.geometry, &state) {
-            Ok(obs) => (Some(obs), self.policy.act(&obs)),
+            Ok(obs) => (Some(obs), self.policy.act(&obs, previous)),
             Err(e) => (
                 None,
                 Err(PolicyError::Inference {
@@ -157,6 +192,7 @@ impl ArmGoalSource for PolicyGoals {
         let out = self
             .shield
             .step(proposal.as_ref().copied(), arm.present_rad, dt);
+        self.last_run = Some((now, out.goal_rad.unwrap_or(previous)));
         let outcome = match (&proposal, &out.fallback) {
             (Ok(q), None) => PolicyOutcome::Action([q[0] as f32, q[1] as f32]),
             _ => PolicyOutcome::Failed,
@@ -374,11 +410,12 @@ task = "reach"
     #[test]
     fn given_a_finite_policy_when_reaching_then_the_arm_moves_to_its_output_rate_limited() {
         let (bytes, spec) = constant_actor([0.5, -0.5]);
-        let want = spec.setpoint_rad([0.5f32.tanh(), (-0.5f32).tanh()]);
+        let want = spec.setpoint_rad([0.5f32.tanh(), (-0.5f32).tanh()], [0.0; 2]);
         let f = fly(&bytes, spec);
         assert!(f.guard_kinds.is_empty(), "{:?}", f.guard_kinds);
-        // Runs on every tick from 3 s (mission time; take-off starts at once) to the end.
-        assert!(f.policy_ticks >= 355, "{}", f.policy_ticks);
+        // Runs once per its 50 ms period (every sixth 120 Hz tick) from 3 s (mission time;
+        // take-off starts at once) to the end: 3 s / 50 ms = 60 runs.
+        assert!((59..=61).contains(&f.policy_ticks), "{}", f.policy_ticks);
         assert!(f.logged_obs_len.iter().all(|&n| n == 7));
         let err = [
             (f.present_end[0] - want[0]).abs(),
@@ -386,14 +423,90 @@ task = "reach"
         ];
         println!("policy set-point {want:?}, arm at {:?}", f.present_end);
         assert!(err[0] < 0.01 && err[1] < 0.01, "{err:?}");
-        // The shield's rate limit: no step between consecutive goals above 3 rad/s · dt.
+        // The shield's rate limit: no step between consecutive goals above 3 rad/s · 50 ms
+        // (the goal changes only when the policy runs, once per period).
         let max_step = f
             .goals_sent
             .windows(2)
             .map(|w| (w[1][0] - w[0][0]).abs().max((w[1][1] - w[0][1]).abs()))
             .fold(0.0, f64::max);
-        assert!(max_step <= 3.0 / 120.0 + 1e-6, "{max_step}");
+        assert!(max_step <= 3.0 * 0.05 + 1e-6, "{max_step}");
+        assert!(max_step > 0.1, "the limit was reached: {max_step}");
         assert_eq!(f.commands_land, 0);
+    }
+
+    #[test]
+    fn given_an_increment_policy_when_reaching_then_each_run_moves_the_goal_by_rate_times_period() {
+        // A constant actor (tanh(0.5) ≈ 0.46, tanh(−0.5)) with a 0.4 rad/s increment mapping.
+        let (bytes, mut spec) = constant_actor([0.5, -0.5]);
+        spec.action.mode = crate::arm::spec::ActionMode::Increment {
+            max_rate_rad_s: 0.4,
+        };
+        let per_run = [0.4 * 0.05 * 0.5f64.tanh(), -0.4 * 0.05 * 0.5f64.tanh()];
+        let f = fly(&bytes, spec);
+        assert!(f.guard_kinds.is_empty(), "{:?}", f.guard_kinds);
+        assert!((59..=61).contains(&f.policy_ticks), "{}", f.policy_ticks);
+        // Every change of goal is one run's increment (from the last goal, not from the
+        // lagging arm), and the goal walks on: ≈ 60 runs from the hanging pose.
+        let mut changes = 0;
+        for w in f.goals_sent.windows(2) {
+            let d = [w[1][0] - w[0][0], w[1][1] - w[0][1]];
+            if d != [0.0, 0.0] {
+                changes += 1;
+                assert!(
+                    (d[0] - per_run[0]).abs() < 1e-6 && (d[1] - per_run[1]).abs() < 1e-6,
+                    "{d:?} vs {per_run:?}"
+                );
+            }
+        }
+        let last = f.goals_sent.last().copied().unwrap();
+        let runs = f.policy_ticks as f64;
+        assert!(
+            (last[0] - (4.71 + runs * per_run[0])).abs() < 1e-6
+                && (last[1] - runs * per_run[1]).abs() < 1e-6,
+            "{last:?} after {runs} runs"
+        );
+        assert!(changes + 1 >= f.policy_ticks, "{changes}");
+    }
+
+    #[test]
+    fn given_a_gap_between_reaches_then_an_increment_policy_starts_from_the_present_pose() {
+        let (bytes, mut spec) = constant_actor([0.5, -0.5]);
+        spec.action.mode = crate::arm::spec::ActionMode::Increment {
+            max_rate_rad_s: 0.4,
+        };
+        let cfg = Config::default();
+        let policy = ArmPolicy::from_bytes(&bytes, spec, Path::new("inc.onnx")).unwrap();
+        let mut g = PolicyGoals::new(policy, &cfg).unwrap();
+        let target = Vector3::new(0.2, 0.0, -0.3);
+        let sense = |present_rad| ArmSense {
+            pitch_rad: 0.0,
+            pitch_rate_rad_s: 0.0,
+            present_rad,
+            present_vel_rad_s: [0.0; 2],
+        };
+        let t = Stamp::from_secs_f64;
+        let a = g
+            .track(t(1.0), &target, &sense([4.71, 0.0]))
+            .goal_rad
+            .unwrap();
+        // Within the period: no run, the goal is held.
+        let between = g.track(t(1.02), &target, &sense([4.71, 0.0]));
+        assert!(between.goal_rad.is_none() && between.policy.is_none());
+        let b = g
+            .track(t(1.05), &target, &sense([4.71, 0.0]))
+            .goal_rad
+            .unwrap();
+        assert!(b[0] > a[0], "moves on from its last goal: {a:?} → {b:?}");
+        // Ten seconds later (another reach): from the present pose, wherever the arm is.
+        let c = g
+            .track(t(11.0), &target, &sense([5.5, 1.0]))
+            .goal_rad
+            .unwrap();
+        assert!(
+            (c[0] - 5.5).abs() < 0.03 && (c[1] - 1.0).abs() < 0.03,
+            "{c:?}"
+        );
     }
 
     #[test]
@@ -424,11 +537,12 @@ task = "reach"
         let obs = run.obs.unwrap();
         assert_eq!(&obs.as_slice()[7..], &[4.8, 0.2, 0.3, -0.4, -0.1]);
         assert!(step.goal_rad.unwrap().iter().all(|x| x.is_finite()));
-        // A NaN joint reading is not an observation: the shield holds the last goal.
+        // A NaN joint reading (at the next policy period) is not an observation: the shield
+        // holds the last goal.
         let mut bad = arm;
         bad.present_rad[0] = f64::NAN;
         let step2 = g.track(
-            Stamp::from_secs_f64(1.01),
+            Stamp::from_secs_f64(1.05),
             &Vector3::new(0.2, 0.0, -0.3),
             &bad,
         );

@@ -54,46 +54,9 @@ pub const PAPER_BETA: [f64; 2] = [-95.0, -50.0];
 /// The paper's episode length, steps (Sec. IV-A).
 pub const PAPER_EPISODE_STEPS: usize = 500;
 
-/// How an action in [−1, 1]² becomes the servos' joint set-points.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(tag = "kind", rename_all = "kebab-case")]
-pub enum ActionMode {
-    /// The paper's: the action is the set-point, mapped linearly onto [min, max] of each joint.
-    Absolute,
-    /// The set-point moves by `a · max_rate_rad_s · period` from the previous set-point each
-    /// step (a bounded joint-rate command), clamped to the joint limits.
-    Increment { max_rate_rad_s: f64 },
-}
-
-impl ActionMode {
-    pub fn name(&self) -> String {
-        match self {
-            ActionMode::Absolute => "absolute".into(),
-            ActionMode::Increment { max_rate_rad_s } => format!("increment:{max_rate_rad_s}"),
-        }
-    }
-}
-
-impl std::str::FromStr for ActionMode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        if s == "absolute" {
-            return Ok(ActionMode::Absolute);
-        }
-        if let Some(r) = s.strip_prefix("increment:") {
-            let max_rate_rad_s: f64 = r
-                .parse()
-                .map_err(|_| format!("`{s}`: the rate after `increment:` must be a number"))?;
-            if max_rate_rad_s.is_finite() && max_rate_rad_s > 0.0 {
-                return Ok(ActionMode::Increment { max_rate_rad_s });
-            }
-            return Err(format!("`{s}`: the rate must be > 0 rad/s"));
-        }
-        Err(format!(
-            "unknown action mode `{s}` (absolute, increment:RATE_RAD_S)"
-        ))
-    }
-}
+/// How an action in [−1, 1]² becomes the servos' joint set-points: the model's spec records
+/// it, so the flight runtime maps actions as training did.
+pub use osprey::arm::spec::ActionMode;
 
 /// Where the arm starts an episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -146,14 +146,19 @@ fn given_a_nan_policy_in_wire_mode_when_reaching_then_the_arm_holds_the_guard_fi
 #[test]
 fn given_a_finite_policy_in_wire_mode_when_reaching_then_the_arm_goes_to_its_output() {
     let (bytes, spec) = model([0.2, -0.3], false);
-    let want = spec.setpoint_rad([0.2f32.tanh(), (-0.3f32).tanh()]);
+    let want = spec.setpoint_rad([0.2f32.tanh(), (-0.3f32).tanh()], [0.0; 2]);
     let (f, d) = fly("finite", &bytes, &spec);
     let c = &f.card;
     eprintln!("{}", serde_json::to_string(c).unwrap_or_default());
     assert_flew_on(&f);
     assert!(c.failsafes.is_empty(), "{:?}", c.failsafes);
-    // The policy ran on every tick of the reach (7 s to the mission's end at 14 s).
-    assert!(f.report.policy_ticks > 700, "{}", f.report.policy_ticks);
+    // The policy ran once per its 50 ms period through the reach (7 s to the mission's end
+    // at 14 s: ≈ 140 runs).
+    assert!(
+        (120..=145).contains(&f.report.policy_ticks),
+        "{}",
+        f.report.policy_ticks
+    );
     assert_eq!(f.report.policy_fallbacks, 0);
     let log = osprey::log::reader::read_file(&f.report.log_path).unwrap();
     assert_eq!(log.policy.len() as u64, f.report.policy_ticks);
