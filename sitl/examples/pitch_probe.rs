@@ -1,4 +1,9 @@
-// scratch: pitch RMS of scripted strategies on the eval targets
+//! Why the shipped arm policy takes bounded joint-rate actions: the pitch disturbance of a
+//! scripted reach on the acceptance evaluation's targets (noise off, the servo model, 25 s
+//! episodes) when the IK solution is approached at a capped joint rate. `inf` is the IK
+//! baseline of `osprey train --eval` (the goal sent at once; the servo profile then moves at
+//! its own 2 rad/s). Run: `cargo run --release -p osprey-sitl --example pitch_probe -- 30`
+//! (30 targets).
 use osprey_sitl::train::env::{ArmEnv, EnvConfig, ik_setpoint};
 use osprey_sitl::train::eval::{self, EvalConfig};
 
