@@ -721,4 +721,13 @@ mod tests {
     fn defaults_pass_their_own_ranges() {
         assert_eq!(Config::default().validate(), vec![]);
     }
+
+    #[test]
+    fn given_an_empty_policy_path_then_validation_names_the_key() {
+        let mut c = Config::default();
+        c.arm.policy_onnx = Some(" ".into());
+        c.arm.policy_json = Some(String::new());
+        let keys: Vec<String> = c.validate().into_iter().map(|v| v.key).collect();
+        assert_eq!(keys, ["arm.policy_onnx", "arm.policy_json"]);
+    }
 }

@@ -354,6 +354,19 @@ impl ArmConfig {
                 line: None,
             });
         }
+        // An empty path is a typo, not "no policy" (leave the key out for the IK).
+        for (key, path) in [
+            ("arm.policy_onnx", &self.policy_onnx),
+            ("arm.policy_json", &self.policy_json),
+        ] {
+            if let Some(p) = path.as_deref().filter(|p| p.trim().is_empty()) {
+                out.push(reference::text_violation(
+                    key,
+                    p,
+                    "a file path (leave the key out to reach with the inverse kinematics)",
+                ));
+            }
+        }
         for (name, j) in [("arm.joint1", &self.joint1), ("arm.joint2", &self.joint2)] {
             if j.direction != 1 && j.direction != -1 {
                 out.push(Violation {
