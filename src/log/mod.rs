@@ -36,4 +36,5 @@ pub mod writer;
 pub use record::{Event, Level, Tick};
 pub use writer::{
     ClockEpoch, Dropped, FlightLog, LogError, LogMetadata, LogOptions, LogSender, LogSummary,
+    ROOM_PROBE_BYTES, check_room,
 };

@@ -253,6 +253,52 @@ pub enum LogError {
     Spawn(#[source] io::Error),
     #[error("the flight-log thread panicked")]
     ThreadPanicked,
+    #[error(
+        "flight-log directory {} cannot take {} MiB (full disk or read-only): refusing to fly without a log",
+        path.display(),
+        bytes >> 20
+    )]
+    NoRoom {
+        path: PathBuf,
+        bytes: u64,
+        #[source]
+        source: io::Error,
+    },
+}
+
+/// Bytes [`check_room`] writes: several minutes of flight log (a 120 Hz log with the arm
+/// runs at tens of kB/s after compression).
+pub const ROOM_PROBE_BYTES: u64 = 4 << 20;
+
+/// Before arming: make `dir` if missing and prove it takes `bytes` — write them to a scratch
+/// file, sync, delete it. A full disk, a read-only mount or a directory that is not one fail
+/// here, by name, instead of silently in flight. (Root ignores permission bits, so writing is
+/// the only test that tells the truth.)
+pub fn check_room(dir: &Path, bytes: u64) -> Result<(), LogError> {
+    use std::io::Write as _;
+    std::fs::create_dir_all(dir).map_err(|source| LogError::CreateDir {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let probe = dir.join(format!(".osprey-room-{}", std::process::id()));
+    let no_room = |source| LogError::NoRoom {
+        path: dir.to_path_buf(),
+        bytes,
+        source,
+    };
+    let result = (|| {
+        let mut f = File::create(&probe)?;
+        let block = vec![0u8; 64 << 10];
+        let mut left = bytes;
+        while left > 0 {
+            let n = left.min(block.len() as u64) as usize;
+            f.write_all(block.get(..n).unwrap_or(&block))?;
+            left -= n as u64;
+        }
+        f.sync_all()
+    })();
+    let _ = std::fs::remove_file(&probe);
+    result.map_err(no_room)
 }
 
 /// Why a record did not make it into the queue (it is counted either way).

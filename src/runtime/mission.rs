@@ -403,6 +403,8 @@ pub struct Mission {
     disarm_asked: bool,
     landed_since: Option<Stamp>,
     engage_from: Option<Stamp>,
+    engage_asked_at: Option<Stamp>,
+    engage_failed: bool,
 }
 
 impl std::fmt::Debug for Mission {
@@ -417,6 +419,13 @@ impl std::fmt::Debug for Mission {
 /// Setpoints stream this long (the hold at the take-off point) before the mission asks to
 /// engage: PX4 accepts OFFBOARD only with a stream already running.
 const ENGAGE_STREAM_S: f64 = 0.5;
+
+/// Longest wait for the autopilot to be armed in the companion's mode after asking. The
+/// exchange (mode, then arm, each with ACK retries) takes well under a second; an autopilot
+/// that refuses the mode or the arming (a failing pre-flight check, a denied mode) would
+/// otherwise leave the mission streaming a hold on the ground for ever. After this the
+/// mission aborts: disarmed it ends, armed it lands and disarms.
+pub const ENGAGE_TIMEOUT_S: f64 = 5.0;
 
 /// Height above the take-off point under which a landing vehicle counts as down.
 const DOWN_M: f64 = 0.08;
@@ -446,6 +455,8 @@ impl Mission {
             disarm_asked: false,
             landed_since: None,
             engage_from: None,
+            engage_asked_at: None,
+            engage_failed: false,
         }
     }
 
@@ -460,6 +471,11 @@ impl Mission {
     /// The mission's time since the take-off started, s.
     pub fn elapsed_s(&self, now: Stamp) -> Option<f64> {
         self.t0.map(|t0| now.secs_since(t0))
+    }
+
+    /// The autopilot did not engage within [`ENGAGE_TIMEOUT_S`]: the mission was aborted.
+    pub fn engage_failed(&self) -> bool {
+        self.engage_failed
     }
 
     /// The policy guard latched: the goal source is not asked again this flight.
@@ -528,7 +544,26 @@ impl Mission {
                     ));
                 } else if !self.engage_asked && streamed_s >= ENGAGE_STREAM_S {
                     self.engage_asked = true;
+                    self.engage_asked_at = Some(now);
                     action = MissionAction::EngageAndArm;
+                } else if let Some(asked) = self.engage_asked_at {
+                    if now.secs_since(asked) >= ENGAGE_TIMEOUT_S {
+                        self.engage_failed = true;
+                        events.push((
+                            Level::Error,
+                            format!(
+                                "the autopilot did not engage (mode {}, armed {}) within \
+                                 {ENGAGE_TIMEOUT_S} s: mission aborted",
+                                if ctx.engaged { "ours" } else { "not ours" },
+                                ctx.armed
+                            ),
+                        ));
+                        if ctx.armed {
+                            self.phase = Phase::Landing;
+                        } else {
+                            self.phase = Phase::Done;
+                        }
+                    }
                 }
             }
             Phase::Flying => {
@@ -752,6 +787,43 @@ task = "stow"
         assert_eq!(m.step(at(13.1), &down).action, MissionAction::Disarm);
         down.armed = false;
         assert_eq!(m.step(at(13.2), &down).phase, Phase::Done);
+    }
+
+    #[test]
+    fn given_an_autopilot_that_never_engages_then_after_the_timeout_the_mission_aborts() {
+        let f = MissionFile::parse(FILE, "t.toml").unwrap();
+        let mut m = Mission::new(f, &Config::default(), None);
+        m.step(at(0.0), &ctx(0.0));
+        assert_eq!(
+            m.step(at(0.6), &ctx(0.0)).action,
+            MissionAction::EngageAndArm
+        );
+        // Refused: never engaged, never armed. Still waiting just before the timeout…
+        let t_abort = 0.6 + ENGAGE_TIMEOUT_S;
+        let out = m.step(at(t_abort - 0.01), &ctx(0.0));
+        assert_eq!(out.phase, Phase::Engage);
+        assert!(!m.engage_failed());
+        // …then it gives up, on the ground and disarmed: done, with an error event.
+        let out = m.step(at(t_abort), &ctx(0.0));
+        assert_eq!(out.phase, Phase::Done);
+        assert!(m.engage_failed());
+        assert!(
+            out.events
+                .iter()
+                .any(|(l, t)| *l == Level::Error && t.contains("aborted"))
+        );
+        assert_eq!(out.action, MissionAction::None);
+
+        // Armed but the mode refused: it lands (and then disarms) instead.
+        let f = MissionFile::parse(FILE, "t.toml").unwrap();
+        let mut m = Mission::new(f, &Config::default(), None);
+        m.step(at(0.0), &ctx(0.0));
+        m.step(at(0.6), &ctx(0.0));
+        let mut armed = ctx(0.0);
+        armed.armed = true;
+        let out = m.step(at(t_abort), &armed);
+        assert_eq!(out.phase, Phase::Landing);
+        assert_eq!(out.action, MissionAction::Land);
     }
 
     #[test]

@@ -74,7 +74,7 @@ pub struct RunOptions {
     /// client hands over the decoded frame, instead of on `clock` from the packet's receipt
     /// stamp: for a simulated `clock`, on which no time passes within a tick.
     pub wall_latency: bool,
-    /// Told after every tick: (the tick had a vehicle frame, it sent a setpoint). The
+    /// Told after every tick: (the tick had a NatNet frame, it sent a setpoint). The
     /// lockstep SITL uses it to know the companion is done with a frame.
     pub on_tick: Option<Sender<(bool, bool)>>,
     /// Longest wait for the previous tick's servo cycle before a tick (see
@@ -209,6 +209,8 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
     // The arm policy before any device: a model that does not match its spec is refused
     // before anything moves.
     let policy = crate::runtime::policy_goals::load(cfg)?;
+    // …and a log directory that cannot take the log (full, read-only, not a directory).
+    crate::log::check_room(&opts.log_dir, crate::log::ROOM_PROBE_BYTES)?;
 
     // Devices. The link first: nothing else matters without an autopilot.
     let mut lo = LinkOptions::from_config(&cfg.autopilot)?;
@@ -331,6 +333,8 @@ fn control_loop(
     let mut arm_requested = u64::from(opts.use_arm);
     let mut heartbeat_last: Option<Stamp> = None;
     let mut link_events = link.event_cursor();
+    let mut log_failed = false;
+    let mut engage_failed = false;
     let flag = |f: &mut Vec<String>, what: &str| {
         if !f.iter().any(|x| x == what) {
             f.push(what.to_string());
@@ -451,6 +455,10 @@ fn control_loop(
         let m = mission.step(now, &mctx);
         for (level, text) in &m.events {
             log_event(*level, "mission", text.clone(), now);
+        }
+        if mission.engage_failed() && !engage_failed {
+            engage_failed = true;
+            flag(&mut report.failsafes, "engage_refused");
         }
         match m.action {
             MissionAction::EngageAndArm => send_cmd(cmd_tx, Cmd::EngageAndArm, report),
@@ -583,6 +591,17 @@ fn control_loop(
         }
 
         out.record.timing.compute_us = compute_us;
+        // The disk filled or went away in flight: say so everywhere that may still work, and
+        // fly on (the flight matters more than its log).
+        if log.writer_failed() && !log_failed {
+            log_failed = true;
+            flag(&mut report.failsafes, "log_write_failed");
+            let why = "flight log: a write failed (disk full or gone); the log is incomplete, \
+                       flying on";
+            eprintln!("error: {why}");
+            report.errors.push(why.to_string());
+            log_event(Level::Error, "log", why.to_string(), now);
+        }
         let _ = log.tick(&out.record);
         for e in out.events.drain(..) {
             let _ = log.event(e);
@@ -609,7 +628,9 @@ fn control_loop(
             report.flying_from_s = mission.elapsed_s(now).map(|e| now.as_secs_f64() - e);
         }
         if let Some(tx) = &opts.on_tick {
-            let _ = tx.send((sample.is_some(), sent_thrust.is_some()));
+            // "Had a frame": a NatNet frame was received, tracked or not (an occluded
+            // vehicle's frames still pace the lockstep world).
+            let _ = tx.send((received.is_some(), sent_thrust.is_some()));
         }
         for (level, text) in ev_rx.try_iter() {
             if level >= Level::Error {

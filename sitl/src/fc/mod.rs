@@ -207,6 +207,10 @@ struct Shared {
     /// Signalled on every SET_ATTITUDE_TARGET received.
     setpoint_cv: Condvar,
     stop: AtomicBool,
+    /// Fault injection: the link is dead both ways (nothing received, nothing sent).
+    silent: AtomicBool,
+    /// Fault injection: every mode change the companion asks for is denied.
+    refuse_modes: AtomicBool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -293,6 +297,8 @@ impl FlightController {
             }),
             setpoint_cv: Condvar::new(),
             stop: AtomicBool::new(false),
+            silent: AtomicBool::new(false),
+            refuse_modes: AtomicBool::new(false),
         });
         let sock = Arc::new(sock);
         let core = Arc::new(Mutex::new(Emulator::new(
@@ -317,6 +323,25 @@ impl FlightController {
 
     pub fn local_addr(&self) -> SocketAddr {
         self.local
+    }
+
+    /// Fault injection: while set, the link is dead both ways — datagrams from the companion
+    /// are discarded unread and the autopilot sends nothing (heartbeats, streams, ACKs). Its
+    /// own rules keep running, so a silent link in the external mode ends in its
+    /// setpoint-loss failsafe.
+    pub fn set_link_silent(&self, silent: bool) {
+        self.shared.silent.store(silent, Ordering::Release);
+    }
+
+    pub fn link_silent(&self) -> bool {
+        self.shared.silent.load(Ordering::Acquire)
+    }
+
+    /// Fault injection: while set, DO_SET_MODE / SET_MODE requests are denied (a pre-flight
+    /// check failing, a mode the airframe refuses). The autopilot's own failsafes still
+    /// change mode.
+    pub fn set_refuse_mode_changes(&self, refuse: bool) {
+        self.shared.refuse_modes.store(refuse, Ordering::Release);
     }
 
     /// The emulator's clock, s (wall: since spawn; simulated: as advanced).
@@ -482,6 +507,8 @@ fn receive_loop(sock: &UdpSocket, core: &Mutex<Emulator>, shared: &Shared, clock
                 None
             }
         };
+        // A dead link: what arrives is lost on the way.
+        let got = got.filter(|_| !shared.silent.load(Ordering::Acquire));
         let mut c = lock(core);
         if clock == ClockKind::Wall {
             c.now_s = c.wall_s();
@@ -831,6 +858,13 @@ impl Emulator {
     }
 
     fn request_mode(&mut self, custom: u32, now: f64) -> MavResult {
+        if self.shared.refuse_modes.load(Ordering::Acquire) && custom != self.mode() {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                &format!("Mode change to {custom} denied"),
+            );
+            return MavResult::MAV_RESULT_DENIED;
+        }
         let known = match self.cfg.personality {
             Personality::Px4 => PX4_KNOWN.contains(&custom),
             Personality::Ardupilot => AC_KNOWN.contains(&custom),
@@ -1016,6 +1050,9 @@ impl Emulator {
     }
 
     fn send(&mut self, msg: MavMessage) {
+        if self.shared.silent.load(Ordering::Acquire) {
+            return;
+        }
         let header = MavHeader {
             system_id: u32::from(self.cfg.sysid),
             component_id: self.cfg.compid,

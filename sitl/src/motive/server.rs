@@ -207,6 +207,12 @@ impl MotiveServer {
         &self.cfg
     }
 
+    /// Change the stream's impairments from the next frame on (fault injection: loss,
+    /// latency, dropouts, occlusions). The address, transport and bodies are fixed at bind.
+    pub fn config_mut(&mut self) -> &mut MotiveConfig {
+        &mut self.cfg
+    }
+
     fn ticks(&self, t_s: f64) -> u64 {
         TICKS_AT_START + (t_s.max(0.0) * self.cfg.clock_hz as f64).round() as u64
     }

@@ -44,6 +44,10 @@ pub struct Plant {
     wind: Wind,
     time_s: f64,
     last_touchdown: Option<Touchdown>,
+    /// Fault injection (wire SITL's fault schedule): wind added to the modelled wind, and
+    /// the rotors' k_F, k_M as built (a thrust loss scales the live ones from these).
+    wind_extra_w_m_s: Vector3<f64>,
+    rotors_nominal: crate::plant::RotorParams,
 }
 
 impl Plant {
@@ -64,6 +68,8 @@ impl Plant {
         };
         Ok(Self {
             wind: Wind::new(&env.wind),
+            wind_extra_w_m_s: Vector3::zeros(),
+            rotors_nominal: params.rotors.clone(),
             params,
             env,
             base_model: model.clone(),
@@ -145,7 +151,25 @@ impl Plant {
 
     /// Wind velocity now (mean + gust), world frame, m/s.
     pub fn wind_w_m_s(&self) -> Vector3<f64> {
-        self.wind.velocity_w_m_s()
+        self.wind.velocity_w_m_s() + self.wind_extra_w_m_s
+    }
+
+    /// Fault injection: a wind (world frame, m/s) added to the modelled wind from now on
+    /// (zero removes it). A gust the scenario did not plan for.
+    pub fn set_wind_extra_w_m_s(&mut self, w: Vector3<f64>) {
+        if w.iter().all(|c| c.is_finite()) {
+            self.wind_extra_w_m_s = w;
+        }
+    }
+
+    /// Fault injection: every rotor's thrust and drag torque at a given speed scaled by
+    /// `scale` (0.85 = a 15 % thrust loss, as a sagging battery gives; 1 restores it). The
+    /// autopilot's mixer is not told, as it is not on a real vehicle.
+    pub fn set_rotor_thrust_scale(&mut self, scale: f64) {
+        if scale.is_finite() && scale > 0.0 && scale <= 1.0 {
+            self.params.rotors.k_f = self.rotors_nominal.k_f * scale;
+            self.params.rotors.k_m = self.rotors_nominal.k_m * scale;
+        }
     }
 
     /// Total mass now (with any payload), kg.
@@ -185,7 +209,7 @@ impl Plant {
             gravity_m_s2: self.env.gravity_m_s2,
             motor_cmd: rotors::saturate(&self.params.rotors, &input.motor_cmd_rad_s),
             joint_torque: Vector2::from(input.joint_torque_nm),
-            wind_w: self.wind.velocity_w_m_s(),
+            wind_w: self.wind.velocity_w_m_s() + self.wind_extra_w_m_s,
             grounded,
         }
     }
@@ -214,7 +238,7 @@ impl Plant {
         let mut ctx = self.context(input, contact == Contact::Grounded);
         let mut x = integrator::X::zeros();
         for _ in 0..n {
-            ctx.wind_w = wind.velocity_w_m_s();
+            ctx.wind_w = wind.velocity_w_m_s() + self.wind_extra_w_m_s;
             if contact == Contact::Grounded {
                 ctx.grounded = true;
                 if contact::ground_reaction_n(&ctx, &state)? <= 0.0 {

@@ -38,6 +38,7 @@ use osprey::time::{SimClock, Stamp};
 use crate::fast::scenario::FigureSpec;
 use crate::fast::{GainSet, Scenario, companion_config};
 use crate::plant::euler_zxy;
+use crate::world::faults::FaultSchedule;
 use crate::world::{Pacing, SimWorld, WorldConfig, WorldError};
 
 #[derive(Debug, thiserror::Error)]
@@ -70,6 +71,8 @@ pub struct WireOptions {
     /// Also stream this Motive rigid body (the object; see `WorldConfig::object_body`),
     /// which the companion then tracks as its `mocap.target_body`.
     pub object_body: Option<String>,
+    /// Faults the world injects, on its simulated clock (see [`crate::world::faults`]).
+    pub faults: FaultSchedule,
 }
 
 impl Default for WireOptions {
@@ -84,6 +87,7 @@ impl Default for WireOptions {
             stop: Arc::new(AtomicBool::new(false)),
             arm_tasks: None,
             object_body: None,
+            faults: FaultSchedule::default(),
         }
     }
 }
@@ -97,6 +101,8 @@ pub struct TruthRow {
     pub end_effector_w_m: Vector3<f64>,
     pub total_mass_kg: f64,
     pub crashed: bool,
+    /// The frame went out (not withheld by the scenario's loss or a fault).
+    pub frame_sent: bool,
 }
 
 /// A finished wire flight.
@@ -107,6 +113,10 @@ pub struct WireFlight {
     pub truth: Vec<TruthRow>,
     pub world_timeouts: u64,
     pub world_frames: u64,
+    /// NatNet frames the world published (not withheld by loss or a dropout).
+    pub frames_sent: u64,
+    /// The emulated autopilot's own failsafes (e.g. its setpoint-loss LAND), by reason.
+    pub autopilot_failsafes: Vec<String>,
 }
 
 /// The scenario as a mission starting at `start` (the vehicle on the ground).
@@ -178,6 +188,7 @@ pub fn run(
     wc.servo_mounts = WorldConfig::mounts_from(&cfg.arm);
     wc.vehicle_body = cfg.mocap.vehicle_body.clone();
     wc.object_body = opts.object_body.clone();
+    wc.faults = opts.faults.clone();
     let mut world = SimWorld::spawn(wc)?;
     let ep = world.endpoints().clone();
     // Only the addresses change.
@@ -241,6 +252,10 @@ pub fn run(
     // Land at the scenario's end at the latest (the mission lands itself when its legs end);
     // give up two minutes of simulated time later.
     let limit_s = scenario.duration_s + 120.0;
+    // Consecutive frames not sent (a fault schedule's dropouts and losses).
+    let mut unsent = 0u64;
+    let mut frames_sent = 0u64;
+    let pace_gaps = !opts.faults.is_empty();
     if ready {
         loop {
             if done.load(Ordering::Acquire) {
@@ -262,13 +277,27 @@ pub fn run(
                 end_effector_w_m: tr.end_effector_w_m,
                 total_mass_kg: tr.total_mass_kg,
                 crashed: tr.crashed,
+                frame_sent: frame.sent,
             });
             if tr.crashed {
                 stop.store(true, Ordering::Release);
                 break;
             }
+            // A dead link: the autopilot will not hear the answer.
+            let silent = world.fault_state().link_silent;
+            unsent = if frame.sent { 0 } else { unsent + 1 };
+            frames_sent += u64::from(frame.sent);
             if opts.pacing == Pacing::Lockstep && frame.sent {
-                if wait_tick(&tick_rx, &done, opts.answer_bound, true) {
+                if wait_tick(&tick_rx, &done, opts.answer_bound, true) && !silent {
+                    world.wait_for_answer(opts.answer_bound);
+                }
+            } else if opts.pacing == Pacing::Lockstep && pace_gaps && unsent % 2 == 0 {
+                // A gap in the stream: the companion's watchdog ticks every two periods
+                // (wall time) without frames. Wait for one such tick per two periods so the
+                // simulated clock does not race ahead of the guards watching the gap.
+                while tick_rx.try_recv().is_ok() {}
+                let bound = opts.answer_bound.min(Duration::from_millis(500));
+                if wait_any_tick(&tick_rx, &done, bound) == Some(true) && !silent {
                     world.wait_for_answer(opts.answer_bound);
                 }
             } else {
@@ -284,6 +313,7 @@ pub fn run(
         Err(_) => return Err(WireError::Other("the companion thread panicked".into())),
     };
     let stats = world.stats().clone();
+    let autopilot_failsafes = world.failsafes().into_iter().map(|f| f.reason).collect();
     // The arm's desired end effector in the body frame, by the plant's own kinematics (as
     // the fast SITL's scorecard computes it).
     let t0 = report.flying_from_s.unwrap_or(0.0);
@@ -312,6 +342,8 @@ pub fn run(
         truth,
         world_timeouts: stats.timeouts,
         world_frames: stats.frames,
+        frames_sent,
+        autopilot_failsafes,
     })
 }
 
@@ -340,6 +372,27 @@ fn wait_tick(
             }
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => return false,
+        }
+    }
+}
+
+/// Wait for the companion's next tick of any kind; whether it sent a setpoint (`None`: no
+/// tick within `bound`, or the companion ended).
+fn wait_any_tick(
+    rx: &mpsc::Receiver<(bool, bool)>,
+    done: &AtomicBool,
+    bound: Duration,
+) -> Option<bool> {
+    let until = Instant::now() + bound;
+    loop {
+        let left = until.saturating_duration_since(Instant::now());
+        if left.is_zero() || done.load(Ordering::Acquire) {
+            return None;
+        }
+        match rx.recv_timeout(left.min(Duration::from_millis(50))) {
+            Ok((_, sent)) => return Some(sent),
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => return None,
         }
     }
 }

@@ -83,6 +83,8 @@
 //! frame's SET_ATTITUDE_TARGET is deterministic (`sitl/tests/it/world_lockstep.rs` checks this,
 //! and finds two runs bit-identical).
 
+pub mod faults;
+
 use std::collections::VecDeque;
 use std::net::{Ipv4Addr, SocketAddr};
 use std::os::fd::AsRawFd;
@@ -105,6 +107,7 @@ use crate::motive::{Body, MotiveConfig, MotiveServer, ObjectBody, PlantBodies, S
 use crate::motive::{MotiveStats, Transport};
 use crate::plant::{Contact, EnvironmentParams, PayloadParams, Plant, PlantState};
 use crate::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics, PtyError};
+use faults::{FaultSchedule, FaultState};
 
 /// How steps are paced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -140,6 +143,8 @@ pub struct WorldConfig {
     /// Pace servo replies as on a line at this rate (`None`: as fast as the pty allows).
     pub servo_baud: Option<u32>,
     pub pacing: Pacing,
+    /// Faults the emulators apply on the simulated clock ([`faults`]); empty: none.
+    pub faults: FaultSchedule,
 }
 
 impl WorldConfig {
@@ -158,6 +163,7 @@ impl WorldConfig {
             servo_mounts: Self::mounts_from(&ArmConfig::default()),
             servo_baud: None,
             pacing: Pacing::Lockstep,
+            faults: FaultSchedule::default(),
         }
     }
 
@@ -292,6 +298,14 @@ pub struct SimWorld {
     setpoints_at_publish: u64,
     wall_start: Option<Instant>,
     stats: WorldStats,
+    faults: FaultSchedule,
+    /// What the emulators are doing now (the schedule's state last applied).
+    fault_state: FaultState,
+    /// Published poses of the last frames (kept only with a fault schedule: latency faults
+    /// publish older ones).
+    recent: VecDeque<(u64, Vec<SourcePose>)>,
+    base_packet_loss: f64,
+    vehicle_body: String,
 }
 
 impl std::fmt::Debug for SimWorld {
@@ -306,6 +320,8 @@ impl std::fmt::Debug for SimWorld {
 impl SimWorld {
     pub fn spawn(cfg: WorldConfig) -> Result<Self, WorldError> {
         let sc = cfg.scenario;
+        let fault_schedule = cfg.faults;
+        let vehicle_body = cfg.vehicle_body.clone();
         let seed = cfg.seed.unwrap_or(sc.seed);
         let params = sc.vehicle_params()?;
         let env = EnvironmentParams {
@@ -347,6 +363,7 @@ impl SimWorld {
 
         // Motive, unicast on an ephemeral command port; frames are sent by the stepper.
         let m = &sc.mocap;
+        let base_packet_loss = m.drop_prob;
         let mut bodies_cfg = vec![Body {
             name: cfg.vehicle_body.clone(),
             id: 1,
@@ -443,6 +460,11 @@ impl SimWorld {
             setpoints_at_publish: 0,
             wall_start: None,
             stats: WorldStats::default(),
+            faults: fault_schedule,
+            fault_state: FaultState::default(),
+            recent: VecDeque::new(),
+            base_packet_loss,
+            vehicle_body,
         })
     }
 
@@ -474,6 +496,9 @@ impl SimWorld {
         let t_pub = self.publish_t(k);
         if self.next_frame > 0 && self.fc.setpoints_received() > self.setpoints_at_publish + 1 {
             self.stats.extra_setpoints += 1;
+        }
+        if !self.faults.is_empty() {
+            self.apply_faults(t_pub)?;
         }
         let mut now = self.fc.time_s();
         loop {
@@ -516,6 +541,11 @@ impl SimWorld {
             _ => None,
         }
         .unwrap_or_default();
+        let poses = if self.faults.is_empty() {
+            poses
+        } else {
+            self.delayed(k, poses)
+        };
         *lock(&self.slot) = poses;
         // Count before sending: an answer may arrive before send_next_frame returns.
         self.setpoints_at_publish = self.fc.setpoints_received();
@@ -530,6 +560,94 @@ impl SimWorld {
             exposure_t_s: k as f64 / self.rate_hz,
             sent,
         })
+    }
+
+    /// The schedule's state at `t_s` applied to the emulators (only what changed).
+    fn apply_faults(&mut self, t_s: f64) -> Result<(), WorldError> {
+        let st = self.faults.state_at(t_s);
+        if st == self.fault_state {
+            return Ok(());
+        }
+        let old = std::mem::replace(&mut self.fault_state, st.clone());
+        {
+            let mut m = lock(&self.motive);
+            let c = m.config_mut();
+            c.packet_loss = self.base_packet_loss.max(st.mocap_loss);
+            c.dropouts = if st.mocap_dropout {
+                vec![(f64::NEG_INFINITY, f64::INFINITY)]
+            } else {
+                Vec::new()
+            };
+            c.occlusions = if st.occluded {
+                vec![(self.vehicle_body.clone(), f64::NEG_INFINITY, f64::INFINITY)]
+            } else {
+                Vec::new()
+            };
+            c.system_latency_s = self.latency_s + self.delay_frames() as f64 / self.rate_hz;
+        }
+        self.fc.set_link_silent(st.link_silent);
+        self.fc.set_refuse_mode_changes(st.refuse_mode_changes);
+        {
+            let mut bus = self.servo.bus();
+            for id in st.servos_silent.union(&old.servos_silent) {
+                if let Some(s) = bus.servo_mut(*id) {
+                    s.faults.silent = st.servos_silent.contains(id);
+                }
+            }
+            for id in st.servos_overloaded.difference(&old.servos_overloaded) {
+                if let Some(s) = bus.servo_mut(*id) {
+                    s.inject_overload();
+                }
+            }
+        }
+        let wind = Vector3::from(st.wind_w_m_s);
+        let scale = st.thrust_scale;
+        self.fc.with_vehicle_as(|v: &mut PlantVehicle| {
+            v.plant_mut().set_wind_extra_w_m_s(wind);
+            v.plant_mut().set_rotor_thrust_scale(scale);
+        });
+        if st.payload_kg != old.payload_kg {
+            if old.payload_kg > 0.0 {
+                self.release_payload();
+            }
+            if st.payload_kg > 0.0 {
+                let side = 0.05f64;
+                self.attach_payload(&PayloadParams {
+                    mass_kg: st.payload_kg,
+                    inertia_kg_m2: [st.payload_kg * side * side / 6.0; 3],
+                })?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The active latency fault in whole mocap periods.
+    fn delay_frames(&self) -> u64 {
+        (self.fault_state.mocap_extra_latency_s * self.rate_hz).round() as u64
+    }
+
+    /// Frame k's poses, or (under a latency fault) those of the frame exposed that much
+    /// earlier; the server stamps the longer latency.
+    fn delayed(&mut self, k: u64, poses: Vec<SourcePose>) -> Vec<SourcePose> {
+        self.recent.push_back((k, poses.clone()));
+        while self.recent.len() > 128 {
+            self.recent.pop_front();
+        }
+        let d = self.delay_frames();
+        if d == 0 {
+            return poses;
+        }
+        let want = k.saturating_sub(d);
+        self.recent
+            .iter()
+            .find(|(n, _)| *n == want)
+            .map(|(_, p)| p.clone())
+            .unwrap_or(poses)
+    }
+
+    /// What the fault schedule has the emulators doing now.
+    pub fn fault_state(&self) -> &FaultState {
+        &self.fault_state
     }
 
     fn record_exposure(&mut self) {

@@ -1,0 +1,594 @@
+//! The fault campaign (issue 11) in wire mode: the companion runtime (the `osprey fly` code
+//! path) against the SimWorld, lockstep, with one fault injected by the emulators
+//! (`osprey_sitl::world::faults`). Each scenario asserts: no crash; the right guard fired
+//! (its event in the flight log and its name in the run's failsafes); the vehicle stayed
+//! inside the geofence and either flew on or landed under control, ending disarmed on the
+//! ground; and the log holds every tick (the MCAP's tick count equals the runtime's, and the
+//! runtime ticked on every frame the emulated Motive sent).
+//!
+//! Base flight: take off to 1 m in 5 s, hover with the arm out, no payload, no noise; the
+//! fault starts at 8 s of simulated time (the take-off starts at ≈ 0.6 s).
+//!
+//! With `OSPREY_CAMPAIGN_DIR=dir` every scenario writes its row of the README's campaign
+//! table to `dir/<id>.md` (`cat dir/*.md` under the header gives the table).
+
+use std::path::{Path, PathBuf};
+
+use osprey::config::Config;
+use osprey::log::reader::{self, FlightLogData};
+use osprey::runtime::mission::Phase;
+use osprey_sitl::fast::Scenario;
+use osprey_sitl::wire::{self, WireFlight, WireOptions};
+use osprey_sitl::world::faults::{Fault, FaultKind, FaultSchedule};
+
+/// Simulated time the fault starts, s.
+const AT: f64 = 8.0;
+/// The default geofence (`guards.geofence_min_m` / `_max_m`).
+const FENCE_MIN: [f64; 3] = [-4.0, -4.0, -0.5];
+const FENCE_MAX: [f64; 3] = [4.0, 4.0, 3.0];
+
+fn scenario(tag: &str, mission_s: f64) -> Scenario {
+    let mut s = Scenario::load("hover-payload-steps").unwrap();
+    s.name = format!("fault-{tag}");
+    s.duration_s = mission_s;
+    s.payload.clear();
+    s
+}
+
+fn log_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("osprey-faults-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+struct Run {
+    f: WireFlight,
+    log: FlightLogData,
+    dir: PathBuf,
+    wall_s: f64,
+}
+
+fn fly_with(s: &Scenario, cfg: &Config, faults: FaultSchedule, tag: &str) -> Run {
+    let dir = log_dir(tag);
+    let started = std::time::Instant::now();
+    let f = wire::run(
+        s,
+        cfg,
+        &WireOptions {
+            log_dir: dir.clone(),
+            faults,
+            ..WireOptions::default()
+        },
+    )
+    .unwrap();
+    let wall_s = started.elapsed().as_secs_f64();
+    let log = reader::read_file(&f.report.log_path).unwrap();
+    Run {
+        f,
+        log,
+        dir,
+        wall_s,
+    }
+}
+
+fn fly(s: &Scenario, faults: FaultSchedule, tag: &str) -> Run {
+    fly_with(s, &Config::default(), faults, tag)
+}
+
+impl Run {
+    fn failsafes(&self) -> &[String] {
+        &self.f.report.failsafes
+    }
+
+    fn has(&self, failsafe: &str) -> bool {
+        self.failsafes().iter().any(|x| x == failsafe)
+    }
+
+    /// A guard event from `source` whose message contains `text`, in the flight log.
+    fn logged(&self, source: &str, text: &str) -> bool {
+        self.log
+            .events
+            .iter()
+            .any(|e| e.msg.name == source && e.msg.message.contains(text))
+    }
+
+    fn ground_z(&self) -> f64 {
+        self.f.truth[0].pos_w_m.z
+    }
+
+    /// Largest horizontal distance from the take-off point, m.
+    fn excursion_xy_m(&self) -> f64 {
+        let p0 = self.f.truth[0].pos_w_m;
+        self.f
+            .truth
+            .iter()
+            .map(|t| (t.pos_w_m - p0).xy().norm())
+            .fold(0.0, f64::max)
+    }
+
+    fn lowest_between(&self, from_s: f64, to_s: f64) -> f64 {
+        self.f
+            .truth
+            .iter()
+            .filter(|t| t.t_s >= from_s && t.t_s < to_s)
+            .map(|t| t.pos_w_m.z)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Everything every scenario must show.
+    fn check_common(&self) {
+        let c = &self.f.card;
+        assert!(!c.crashed, "crashed: {c:?}");
+        for t in &self.f.truth {
+            for i in 0..3 {
+                assert!(
+                    t.pos_w_m[i] >= FENCE_MIN[i] && t.pos_w_m[i] <= FENCE_MAX[i],
+                    "outside the geofence at {} s: {:?}",
+                    t.t_s,
+                    t.pos_w_m
+                );
+            }
+        }
+        // Every tick in the log, and a tick for every frame sent (loopback loses none; the
+        // last one or two may be in flight when the companion ends).
+        let r = &self.f.report;
+        let logged = self.log.count("/timing");
+        assert!(self.log.is_complete(), "{}", self.log.describe());
+        assert_eq!(logged, r.ticks, "ticks in the log vs ticks run");
+        assert_eq!(self.log.count("/estimate"), r.ticks);
+        // Frames published up to the companion's last tick (it ends by itself once the
+        // mission is done; the world may publish a few more before it notices).
+        let last_tick = r.trace.last().map_or(0.0, |t| t.t_s);
+        let sent = self
+            .f
+            .truth
+            .iter()
+            .filter(|t| t.frame_sent && t.t_s <= last_tick + 1e-9)
+            .count() as u64;
+        assert!(
+            r.frames_rx + 1 >= sent && r.frames_rx <= self.f.frames_sent,
+            "{} frames received of {} sent ({} dropped, {} lockstep timeouts, {} world frames)",
+            r.frames_rx,
+            sent,
+            r.frames_dropped,
+            self.f.world_timeouts,
+            self.f.world_frames,
+        );
+        assert!(r.ticks >= r.frames_rx);
+        // …which is what the flight's length says at 120 Hz, less what the fault withheld.
+        let run_s = self.f.truth.last().map_or(0.0, |t| t.t_s);
+        assert!(
+            r.ticks as f64 >= 0.75 * run_s * 120.0 - 240.0,
+            "{} ticks in {run_s} s",
+            r.ticks
+        );
+    }
+
+    /// No guard landed it: the mission ran to its end ("mission complete: landing").
+    fn check_flew_the_mission(&self) {
+        for land in [
+            "mocap_lost",
+            "heartbeat_lost",
+            "geofence",
+            "tilt_limit",
+            "controller_error",
+        ] {
+            assert!(!self.has(land), "{land} in {:?}", self.failsafes());
+        }
+        assert!(
+            self.logged("mission", "mission complete"),
+            "the mission did not run to its end"
+        );
+        assert!(!self.logged("mission", "guard latched LAND"));
+    }
+
+    /// Ended where it started, on the ground, disarmed, the mission done.
+    fn check_landed(&self) {
+        let last = self.f.truth.last().unwrap();
+        assert!(
+            (last.pos_w_m.z - self.ground_z()).abs() < 0.05,
+            "ended at z = {}, ground {}",
+            last.pos_w_m.z,
+            self.ground_z()
+        );
+        assert_eq!(
+            self.f.report.final_phase,
+            Some(Phase::Done),
+            "{:?}",
+            self.f.report.errors
+        );
+        assert!(self.logged("mission", "disarmed"), "no disarm in the log");
+    }
+
+    /// The campaign table's row.
+    fn row(&self, id: &str, fault: &str, guard: &str, outcome: &str) {
+        let Ok(dir) = std::env::var("OSPREY_CAMPAIGN_DIR") else {
+            return;
+        };
+        let fired = if self.failsafes().is_empty() && self.f.autopilot_failsafes.is_empty() {
+            "none".to_string()
+        } else {
+            let mut v: Vec<String> = self.failsafes().to_vec();
+            v.extend(
+                self.f
+                    .autopilot_failsafes
+                    .iter()
+                    .map(|r| format!("autopilot: {r}")),
+            );
+            v.join(", ")
+        };
+        let line = format!(
+            "| {fault} | {guard} | {fired} | {outcome} | {:.3} | {:.3} | {} / {} | {:.1} | {:.1} |\n",
+            self.excursion_xy_m(),
+            self.f.card.pos_max_m,
+            self.log.count("/timing"),
+            self.f.report.ticks,
+            self.f.card.sim_s,
+            self.wall_s,
+        );
+        let _ = std::fs::create_dir_all(&dir);
+        let _ = std::fs::write(Path::new(&dir).join(format!("{id}.md")), line);
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn mocap_dropout(len_s: f64) -> FaultSchedule {
+    FaultSchedule::single(AT, AT + len_s, FaultKind::MocapDropout)
+}
+
+#[test]
+fn given_a_200_ms_mocap_dropout_then_the_stale_guard_levels_and_the_flight_recovers() {
+    let r = fly(&scenario("drop200", 14.0), mocap_dropout(0.2), "drop200");
+    r.check_common();
+    assert!(r.has("mocap_stale"), "{:?}", r.failsafes());
+    assert!(!r.has("mocap_lost"), "{:?}", r.failsafes());
+    r.check_flew_the_mission();
+    assert!(
+        r.logged("guard.mocap", ""),
+        "no mocap guard event in the log"
+    );
+    // Blind for 0.2 s it sank a little (the level descent), then climbed back.
+    let z = r.lowest_between(AT, AT + 2.0);
+    assert!(z > 0.95, "sank to {z}");
+    r.check_landed();
+    r.row(
+        "01",
+        "mocap dropout 0.2 s",
+        "mocap stale → level + descend",
+        "recovered; mission flown and landed",
+    );
+}
+
+#[test]
+fn given_a_1_s_mocap_dropout_then_the_mocap_guard_acts_and_the_vehicle_stays_under_control() {
+    let r = fly(&scenario("drop1", 14.0), mocap_dropout(1.0), "drop1");
+    r.check_common();
+    assert!(r.has("mocap_stale"), "{:?}", r.failsafes());
+    // 1 s is the lost threshold (`mocap_lost_ms` = 1000): the last good sample is 1 s +
+    // one period + the latency old when frames return, so LAND is latched.
+    assert!(r.has("mocap_lost"), "{:?}", r.failsafes());
+    assert!(
+        r.logged("mission", "guard latched LAND"),
+        "no guard LAND in the log"
+    );
+    r.check_landed();
+    r.row(
+        "02",
+        "mocap dropout 1 s",
+        "mocap stale, then lost → LAND",
+        "landed by the autopilot's LAND, disarmed",
+    );
+}
+
+#[test]
+fn given_a_10_s_mocap_dropout_then_land_is_commanded_and_the_vehicle_lands_blind() {
+    let r = fly(&scenario("drop10", 14.0), mocap_dropout(10.0), "drop10");
+    r.check_common();
+    assert!(
+        r.has("mocap_stale") && r.has("mocap_lost"),
+        "{:?}",
+        r.failsafes()
+    );
+    assert!(
+        r.logged("mission", "guard latched LAND"),
+        "no guard LAND in the log"
+    );
+    assert!(r.logged("command", "Land: done"), "LAND acknowledged");
+    r.check_landed();
+    r.row(
+        "03",
+        "mocap dropout 10 s",
+        "mocap lost → LAND",
+        "landed without mocap (autopilot LAND), disarmed",
+    );
+}
+
+#[test]
+fn given_20_percent_random_mocap_loss_then_no_guard_fires_and_tracking_holds() {
+    let r = fly(
+        &scenario("loss20", 14.0),
+        FaultSchedule::single(AT, AT + 4.0, FaultKind::MocapLoss { prob: 0.2 }),
+        "loss20",
+    );
+    r.check_common();
+    assert!(r.failsafes().is_empty(), "{:?}", r.failsafes());
+    assert!(
+        r.f.report.frames_dropped > 50,
+        "{} dropped",
+        r.f.report.frames_dropped
+    );
+    assert!(r.f.card.pos_max_m < 0.05, "{}", r.f.card.pos_max_m);
+    r.check_landed();
+    r.row(
+        "04",
+        "mocap loss 20 % for 4 s",
+        "none expected (gaps ≪ 100 ms)",
+        "flew on; mission flown and landed",
+    );
+}
+
+#[test]
+fn given_50_ms_mocap_latency_spikes_then_no_guard_fires_and_tracking_holds() {
+    // Three 0.5 s spikes, one second apart.
+    let faults = FaultSchedule::new(
+        (0..3)
+            .map(|i| {
+                let a = AT + i as f64;
+                Fault::new(a, a + 0.5, FaultKind::MocapLatency { extra_s: 0.05 })
+            })
+            .collect(),
+    );
+    let r = fly(&scenario("latency", 14.0), faults, "latency");
+    r.check_common();
+    assert!(r.failsafes().is_empty(), "{:?}", r.failsafes());
+    assert!(r.f.card.pos_max_m < 0.05, "{}", r.f.card.pos_max_m);
+    r.check_landed();
+    r.row(
+        "05",
+        "mocap latency +50 ms (3 × 0.5 s)",
+        "none expected (55 ms < 100 ms stale)",
+        "flew on; mission flown and landed",
+    );
+}
+
+#[test]
+fn given_the_vehicle_occluded_for_2_s_then_tracking_invalid_frames_are_refused_and_it_lands() {
+    let r = fly(
+        &scenario("occluded", 14.0),
+        FaultSchedule::single(AT, AT + 2.0, FaultKind::Occlusion),
+        "occluded",
+    );
+    r.check_common();
+    assert!(
+        r.has("mocap_stale") && r.has("mocap_lost"),
+        "{:?}",
+        r.failsafes()
+    );
+    // The frames kept coming (received), flagged not tracked (dropped by the companion).
+    assert!(
+        r.f.report.frames_dropped >= 230,
+        "{}",
+        r.f.report.frames_dropped
+    );
+    assert!(
+        r.logged("mission", "guard latched LAND"),
+        "no guard LAND in the log"
+    );
+    r.check_landed();
+    r.row(
+        "06",
+        "vehicle occluded 2 s (tracking invalid)",
+        "mocap stale, then lost → LAND",
+        "landed, disarmed",
+    );
+}
+
+#[test]
+fn given_the_mavlink_link_silent_for_2_s_then_the_autopilot_lands_and_the_companion_yields() {
+    let r = fly(
+        &scenario("silent", 14.0),
+        FaultSchedule::single(AT, AT + 2.0, FaultKind::LinkSilent),
+        "silent",
+    );
+    r.check_common();
+    // PX4's COM_OF_LOSS_T (1 s) expires inside the 2 s: the autopilot lands by itself. The
+    // companion, hearing it again in AUTO.LAND (a mode it did not ask for), stops
+    // commanding: the pilot/autopilot has the vehicle.
+    assert!(
+        r.f.autopilot_failsafes
+            .iter()
+            .any(|x| x.contains("offboard control lost")),
+        "{:?}",
+        r.f.autopilot_failsafes
+    );
+    assert!(r.has("pilot_takeover"), "{:?}", r.failsafes());
+    assert!(
+        !r.has("heartbeat_lost"),
+        "2 s is under the 3 s heartbeat timeout"
+    );
+    let last = r.f.truth.last().unwrap();
+    assert!(
+        (last.pos_w_m.z - r.ground_z()).abs() < 0.05,
+        "{:?}",
+        last.pos_w_m
+    );
+    r.row(
+        "07",
+        "MAVLink link silent 2 s",
+        "autopilot COM_OF_LOSS_T → LAND; companion yields",
+        "landed by the autopilot, disarmed",
+    );
+}
+
+#[test]
+fn given_an_autopilot_that_refuses_the_mode_change_then_the_mission_aborts_on_the_ground() {
+    let r = fly(
+        &scenario("refuse", 14.0),
+        FaultSchedule::single(0.0, 1e9, FaultKind::RefuseModeChanges),
+        "refuse",
+    );
+    r.check_common();
+    assert!(r.has("engage_refused"), "{:?}", r.failsafes());
+    assert!(r.logged("mission", "mission aborted"));
+    assert!(
+        r.log
+            .events
+            .iter()
+            .any(|e| e.msg.message.contains("EngageAndArm"))
+    );
+    // Never left the ground, never armed.
+    let top =
+        r.f.truth
+            .iter()
+            .map(|t| t.pos_w_m.z)
+            .fold(f64::MIN, f64::max);
+    assert!(top < r.ground_z() + 0.01, "rose to {top}");
+    assert_eq!(r.f.report.final_phase, Some(Phase::Done));
+    assert!(r.f.card.sim_s < 10.0, "aborted after the engage timeout");
+    r.row(
+        "08",
+        "autopilot refuses the mode change",
+        "engage timeout (5 s) → abort",
+        "never armed; mission aborted on the ground",
+    );
+}
+
+#[test]
+fn given_one_servo_silent_then_the_servo_guard_fires_and_the_vehicle_flies_on() {
+    let r = fly(
+        &scenario("servo-silent", 12.0),
+        FaultSchedule::single(AT, AT + 0.5, FaultKind::ServoSilent { servo_id: 1 }),
+        "servo-silent",
+    );
+    r.check_common();
+    assert!(r.has("servo_fault"), "{:?}", r.failsafes());
+    assert!(r.log.events.iter().any(|e| e.msg.name == "guard.servo"));
+    r.check_flew_the_mission();
+    r.check_landed();
+    r.row(
+        "09",
+        "servo 1 silent 0.5 s",
+        "servo timeout (200 ms) → hold, stow",
+        "flew on; mission flown and landed",
+    );
+}
+
+#[test]
+fn given_a_servo_overload_error_then_the_arm_is_stowed_and_the_vehicle_flies_on() {
+    let r = fly(
+        &scenario("servo-overload", 12.0),
+        FaultSchedule::single(AT, 1e9, FaultKind::ServoOverload { servo_id: 1 }),
+        "servo-overload",
+    );
+    r.check_common();
+    assert!(r.has("servo_fault"), "{:?}", r.failsafes());
+    assert!(r.logged("guard.servo", ""));
+    r.check_flew_the_mission();
+    r.check_landed();
+    r.row(
+        "10",
+        "servo 1 overload (error bit 5)",
+        "servo hardware error → stow",
+        "flew on; mission flown and landed",
+    );
+}
+
+#[test]
+fn given_a_05_kg_payload_beyond_the_mass_bound_then_the_pinned_warning_comes_and_it_flies_on() {
+    // The experiment's projection bounds, [0.8, 1.8] kg (Sec. IV-B): vehicle and arm
+    // (1.34 kg) plus 0.5 kg is beyond the upper one.
+    let mut s = scenario("payload", 20.0);
+    let pos = s
+        .config
+        .entry("position")
+        .or_insert_with(|| toml::Value::Table(Default::default()));
+    if let toml::Value::Table(t) = pos {
+        t.insert("mass_max_kg".into(), toml::Value::Float(1.8));
+    }
+    let r = fly(
+        &s,
+        FaultSchedule::single(AT, 1e9, FaultKind::Payload { mass_kg: 0.5 }),
+        "payload",
+    );
+    r.check_common();
+    let cfg =
+        osprey_sitl::fast::companion_config(&s, &Config::default(), Default::default()).unwrap();
+    let with_payload = r.f.truth.last().unwrap().total_mass_kg;
+    assert!(
+        with_payload > cfg.position.mass_max_kg,
+        "{with_payload} kg is inside the bound {}",
+        cfg.position.mass_max_kg
+    );
+    assert!(r.has("mass_pinned"), "{:?}", r.failsafes());
+    r.check_flew_the_mission();
+    r.check_landed();
+    r.row(
+        "11",
+        "0.5 kg payload (total above mass_max_kg)",
+        "mass pinned at the projection bound (warning)",
+        "flew on (robust term holds height); landed",
+    );
+}
+
+#[test]
+fn given_a_3_m_s_wind_gust_then_no_guard_fires_and_the_excursion_stays_small() {
+    let r = fly(
+        &scenario("gust", 14.0),
+        FaultSchedule::single(
+            AT,
+            AT + 3.0,
+            FaultKind::Wind {
+                w_m_s: [3.0, 0.0, 0.0],
+            },
+        ),
+        "gust",
+    );
+    r.check_common();
+    assert!(r.failsafes().is_empty(), "{:?}", r.failsafes());
+    assert!(r.f.card.pos_max_m < 0.3, "{}", r.f.card.pos_max_m);
+    r.check_landed();
+    r.row(
+        "12",
+        "wind gust 3 m/s for 3 s",
+        "none expected",
+        "flew on; mission flown and landed",
+    );
+}
+
+#[test]
+fn given_a_15_percent_thrust_loss_then_the_mass_estimate_absorbs_it_and_it_flies_on() {
+    let r = fly(
+        &scenario("sag", 16.0),
+        FaultSchedule::single(AT, 1e9, FaultKind::ThrustLoss { fraction: 0.15 }),
+        "sag",
+    );
+    r.check_common();
+    r.check_flew_the_mission();
+    // The adaptive law sees the lost thrust as mass: m̂ rises by ≈ 1/0.85.
+    let m = |t: f64| {
+        r.f.report
+            .trace
+            .iter()
+            .find(|x| x.t_s >= t)
+            .and_then(|x| x.mass_est_kg)
+            .unwrap()
+    };
+    assert!(
+        m(AT + 6.0) > m(AT - 0.1) * 1.05,
+        "{} → {}",
+        m(AT - 0.1),
+        m(AT + 6.0)
+    );
+    r.check_landed();
+    r.row(
+        "13",
+        "thrust loss 15 % (battery sag)",
+        "none needed (m̂ absorbs it)",
+        "flew on; mission flown and landed",
+    );
+}
