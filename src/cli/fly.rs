@@ -44,6 +44,12 @@ pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
         eprintln!("error: not flying");
         return Ok(ExitCode::from(EXIT_USAGE));
     }
+    // …and so is the log directory: a full disk or an unwritable path refuses it too.
+    if let Err(e) = osprey::log::check_room(&args.log_dir, osprey::log::ROOM_PROBE_BYTES) {
+        eprintln!("error: {e}");
+        eprintln!("error: not flying");
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
     let clock = Arc::new(MonotonicClock::new());
     let use_arm = !args.no_arm && mission.preflight.require_arm;
     let checks = preflight(
@@ -86,6 +92,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
             wall_latency: false,
             on_tick: None,
             arm_cycle_wait: osprey::runtime::run::ARM_CYCLE_WAIT,
+            keep_trace: false,
         },
     )
     .context("flight")?;

@@ -18,6 +18,15 @@ pub struct MocapSample {
     pub att_w_flu: UnitQuaternion<f64>,
 }
 
+/// Samples closer together than this are not distinct camera frames (Motive's fastest
+/// cameras run at 1 kHz or less), s. Such a sample is refused like an out-of-order one: the
+/// attitude filter's rate is a difference quotient, and a few milliradians of noise over a
+/// nanosecond is a rate of millions of rad/s that the prediction then carries for
+/// `max_predict_s`. (Found by the wire soak: a frame delayed by a latency fault arrived with
+/// a capture stamp 1 ns after the previous one, from float rounding of the latency, and the
+/// predicted attitude jumped to 1.2 rad on a level vehicle.)
+pub const MIN_SAMPLE_DT_S: f64 = 5e-4;
+
 /// Filter parameters; the defaults suit OptiTrack at 120 Hz on a ~1.7 kg quadrotor.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -183,7 +192,7 @@ impl MocapEstimator {
             self.init(s);
             return Ok(());
         };
-        if s.stamp <= f.stamp {
+        if s.stamp.ns < f.stamp.ns.saturating_add((MIN_SAMPLE_DT_S * 1e9) as u64) {
             return Err(EstimateError::OutOfOrder {
                 prev_s: f.stamp.as_secs_f64(),
                 got_s: s.stamp.as_secs_f64(),
@@ -244,5 +253,43 @@ impl MocapEstimator {
             stamp: now,
             age_s,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(ns: u64, roll_rad: f64) -> MocapSample {
+        MocapSample {
+            stamp: Stamp { ns },
+            pos_w_m: Vector3::new(0.0, 0.0, 1.0),
+            att_w_flu: UnitQuaternion::from_euler_angles(roll_rad, 0.0, 0.0),
+        }
+    }
+
+    #[test]
+    fn given_a_sample_a_nanosecond_after_the_last_then_it_is_refused_and_the_attitude_holds() {
+        let mut e = MocapEstimator::new(EstimatorConfig::default()).unwrap();
+        let t0 = 286_775_000_000u64;
+        e.push(&sample(t0, 0.0)).unwrap();
+        e.push(&sample(t0 + 8_333_333, 0.001)).unwrap();
+        // Same frame again, 1 ns later, with a different noise draw (3 mrad of roll).
+        let dup = e.push(&sample(t0 + 8_333_334, 0.004));
+        assert!(
+            matches!(dup, Err(EstimateError::OutOfOrder { .. })),
+            "{dup:?}"
+        );
+        // The prediction 50 ms on stays level (it would be ~10⁵ rad off with a 1 ns rate).
+        let est = e
+            .estimate_at(Stamp {
+                ns: t0 + 58_333_333,
+            })
+            .unwrap();
+        let tilt = crate::frames::tilt_rad(&est.state.att_w_flu);
+        assert!(tilt < 0.02, "tilt {tilt} rad");
+        // The next real frame is taken.
+        e.push(&sample(t0 + 16_666_667, 0.0)).unwrap();
+        assert_eq!(e.sample_count(), 3);
     }
 }

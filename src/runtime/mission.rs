@@ -794,6 +794,7 @@ task = "stow"
         let f = MissionFile::parse(FILE, "t.toml").unwrap();
         let mut m = Mission::new(f, &Config::default(), None);
         m.step(at(0.0), &ctx(0.0));
+        m.step(at(0.1), &ctx(0.0));
         assert_eq!(
             m.step(at(0.6), &ctx(0.0)).action,
             MissionAction::EngageAndArm
@@ -818,6 +819,7 @@ task = "stow"
         let f = MissionFile::parse(FILE, "t.toml").unwrap();
         let mut m = Mission::new(f, &Config::default(), None);
         m.step(at(0.0), &ctx(0.0));
+        m.step(at(0.1), &ctx(0.0));
         m.step(at(0.6), &ctx(0.0));
         let mut armed = ctx(0.0);
         armed.armed = true;

@@ -80,6 +80,10 @@ pub struct RunOptions {
     /// Longest wait for the previous tick's servo cycle before a tick (see
     /// [`ARM_CYCLE_WAIT`], the flight value).
     pub arm_cycle_wait: Duration,
+    /// Keep a [`TraceRow`] and the arm goal of every tick in the report (SITL scorecards and
+    /// comparisons). Off for `osprey fly`: on a long flight they are what grows (≈ 150 B a
+    /// tick, 65 MB an hour at 120 Hz); the flight log has it all anyway.
+    pub keep_trace: bool,
 }
 
 /// One tick, for scorecards and comparisons.
@@ -334,6 +338,8 @@ fn control_loop(
     let mut heartbeat_last: Option<Stamp> = None;
     let mut link_events = link.event_cursor();
     let mut log_failed = false;
+    let mut compute_kept = Decimator::default();
+    let mut latency_kept = Decimator::default();
     let mut engage_failed = false;
     let flag = |f: &mut Vec<String>, what: &str| {
         if !f.iter().any(|x| x == what) {
@@ -507,7 +513,7 @@ fn control_loop(
         } else {
             ready.secs_since(t0) * 1e6
         };
-        report.compute_us.push(compute_us);
+        compute_kept.push(&mut report.compute_us, compute_us, opts.keep_trace);
 
         match out.command {
             FlightCommand::Attitude(c) => {
@@ -525,7 +531,7 @@ fn control_loop(
                             } else {
                                 sent.secs_since(rx) * 1e6
                             };
-                            report.latency_us.push(us);
+                            latency_kept.push(&mut report.latency_us, us, opts.keep_trace);
                             out.record.timing.mocap_to_setpoint_us = Some(us);
                         }
                         if let Some(s) = out.record.setpoint.as_mut() {
@@ -569,7 +575,7 @@ fn control_loop(
                 a.goal = out.arm_goal_rad;
             }
         }
-        if let Some(g) = out.arm_goal_rad {
+        if let Some(g) = out.arm_goal_rad.filter(|_| opts.keep_trace) {
             report.arm_goals_sent.push(g);
         }
         // One bus cycle per tick (goal write, state read), on the arm's own thread.
@@ -615,15 +621,17 @@ fn control_loop(
             flag(&mut report.failsafes, "pilot_takeover");
         }
         let sent_thrust = out.record.setpoint.map(|s| s.thrust_norm);
-        report.trace.push(TraceRow {
-            t_s: now.as_secs_f64(),
-            est_pos_w_m: out.record.estimate.pos_w_m.into(),
-            ref_pos_w_m: m.reference.pos_w_m.into(),
-            mass_est_kg: companion.controller().mass_estimate_kg(),
-            thrust_norm: sent_thrust,
-            flying: m.phase == Phase::Flying,
-            att_sp_w_flu: out.record.setpoint.map(|s| s.att_w_flu),
-        });
+        if opts.keep_trace {
+            report.trace.push(TraceRow {
+                t_s: now.as_secs_f64(),
+                est_pos_w_m: out.record.estimate.pos_w_m.into(),
+                ref_pos_w_m: m.reference.pos_w_m.into(),
+                mass_est_kg: companion.controller().mass_estimate_kg(),
+                thrust_norm: sent_thrust,
+                flying: m.phase == Phase::Flying,
+                att_sp_w_flu: out.record.setpoint.map(|s| s.att_w_flu),
+            });
+        }
         if report.flying_from_s.is_none() && m.phase == Phase::Flying {
             report.flying_from_s = mission.elapsed_s(now).map(|e| now.as_secs_f64() - e);
         }
@@ -648,6 +656,42 @@ fn control_loop(
         }
     }
     Ok(())
+}
+
+/// Timing samples kept for the report's percentiles without growing for ever: every sample
+/// up to [`Decimator::CAP`], then every 2nd, every 4th, … (the kept half thinned each time
+/// the vector fills), so a long flight keeps an evenly spread subset in bounded memory.
+/// With `keep_all` (SITL scorecards) every sample is kept.
+#[derive(Debug, Default)]
+struct Decimator {
+    stride: u64,
+    seen: u64,
+}
+
+impl Decimator {
+    const CAP: usize = 1 << 16;
+
+    fn push(&mut self, v: &mut Vec<f64>, x: f64, keep_all: bool) {
+        if keep_all {
+            v.push(x);
+            return;
+        }
+        let stride = self.stride.max(1);
+        if self.seen % stride == 0 {
+            if v.len() >= Self::CAP {
+                let mut i = 0;
+                v.retain(|_| {
+                    i += 1;
+                    i % 2 == 1
+                });
+                self.stride = stride * 2;
+            }
+            if self.seen % self.stride.max(1) == 0 {
+                v.push(x);
+            }
+        }
+        self.seen += 1;
+    }
 }
 
 fn send_cmd(tx: &Sender<Cmd>, c: Cmd, report: &mut RunReport) {
@@ -755,4 +799,36 @@ fn spawn_arm(
             drop(arm);
         })
         .map_err(|e| RunError::Thread(format!("arm thread: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Decimator;
+
+    #[test]
+    fn given_a_long_run_then_the_timing_samples_stay_bounded_and_evenly_spread() {
+        let mut d = Decimator::default();
+        let mut v = Vec::new();
+        let n = 10 * Decimator::CAP as u64 + 123;
+        for i in 0..n {
+            d.push(&mut v, i as f64, false);
+        }
+        assert!(v.len() <= Decimator::CAP, "{}", v.len());
+        assert!(v.len() >= Decimator::CAP / 4, "{}", v.len());
+        // Evenly spread over the whole run: the median of the kept samples is the run's.
+        let mut s = v.clone();
+        s.sort_by(f64::total_cmp);
+        let median = s[s.len() / 2];
+        assert!(
+            (median / n as f64 - 0.5).abs() < 0.02,
+            "median {median} of {n}"
+        );
+        // Keeping everything keeps everything.
+        let mut all = Vec::new();
+        let mut d = Decimator::default();
+        for i in 0..1000 {
+            d.push(&mut all, f64::from(i), true);
+        }
+        assert_eq!(all.len(), 1000);
+    }
 }

@@ -3,6 +3,7 @@
 
 mod cli_arm;
 mod cli_config;
+mod cli_fly_log;
 mod cli_mocap;
 mod cli_policy;
 mod closed_loop_point_mass;

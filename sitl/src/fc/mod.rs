@@ -134,6 +134,10 @@ pub struct FcConfig {
     /// Delay between receiving a SET_ATTITUDE_TARGET and the inner loop using it, s (the
     /// serial link and the autopilot's scheduling; the fast SITL's `setpoint_latency_s`).
     pub setpoint_latency_s: f64,
+    /// Keep every message received and every setpoint interpreted for inspection
+    /// ([`FlightController::received`], [`FlightController::interpreted`]). Off for long runs
+    /// (a soak), where the record would be the one thing that grows.
+    pub record: bool,
 }
 
 impl FcConfig {
@@ -149,6 +153,7 @@ impl FcConfig {
             signing: None,
             require_vision_to_arm: true,
             setpoint_latency_s: 0.0,
+            record: true,
         }
     }
 
@@ -635,7 +640,9 @@ impl Emulator {
                 signed,
                 msg: msg.clone(),
             };
-            lock(&self.shared.obs).received.push(rec);
+            if self.cfg.record {
+                lock(&self.shared.obs).received.push(rec);
+            }
             self.on_message(raw.system_id() as u8, raw.component_id(), msg);
         }
     }
@@ -712,7 +719,9 @@ impl Emulator {
                 }
                 {
                     let mut o = lock(&self.shared.obs);
-                    o.interpreted.push(Interpreted { q_wxyz, thrust });
+                    if self.cfg.record {
+                        o.interpreted.push(Interpreted { q_wxyz, thrust });
+                    }
                     o.setpoints_rx += 1;
                 }
                 self.shared.setpoint_cv.notify_all();

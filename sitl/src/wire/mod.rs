@@ -73,6 +73,11 @@ pub struct WireOptions {
     pub object_body: Option<String>,
     /// Faults the world injects, on its simulated clock (see [`crate::world::faults`]).
     pub faults: FaultSchedule,
+    /// Keep per-tick and per-frame records (the companion's trace, the plant's truth, the
+    /// autopilot's message record) for the scorecard. Off for a soak: memory then measures
+    /// the flight code, and the scorecard's tracking figures are empty (`truth` holds the
+    /// last frame only).
+    pub keep_trace: bool,
 }
 
 impl Default for WireOptions {
@@ -88,6 +93,7 @@ impl Default for WireOptions {
             arm_tasks: None,
             object_body: None,
             faults: FaultSchedule::default(),
+            keep_trace: true,
         }
     }
 }
@@ -189,6 +195,7 @@ pub fn run(
     wc.vehicle_body = cfg.mocap.vehicle_body.clone();
     wc.object_body = opts.object_body.clone();
     wc.faults = opts.faults.clone();
+    wc.record_traffic = opts.keep_trace;
     let mut world = SimWorld::spawn(wc)?;
     let ep = world.endpoints().clone();
     // Only the addresses change.
@@ -232,6 +239,7 @@ pub fn run(
             // Lockstep on a loaded machine: the world waits for the companion, and the
             // companion for its servo cycle, so simulated time never outruns the bus.
             arm_cycle_wait: opts.answer_bound,
+            keep_trace: opts.keep_trace,
         };
         let done = done.clone();
         std::thread::Builder::new()
@@ -270,6 +278,9 @@ pub fn run(
             clock.set(Stamp::from_secs_f64(t_pub));
             let frame = world.step_mocap_period()?;
             let tr = world.truth();
+            if !opts.keep_trace {
+                truth.clear();
+            }
             truth.push(TruthRow {
                 t_s: frame.t_s,
                 pos_w_m: tr.state.pos_w_m,

@@ -58,6 +58,10 @@
 //! * Scenario payload events (pick / drop at the end effector) and wind are applied by the
 //!   world at their simulated times; [`SimWorld::truth`] gives the plant's state, true total
 //!   mass, contact, the autopilot's mode and arming for the scorecard.
+//! * [`WorldConfig::faults`]: a [`faults::FaultSchedule`] the emulators apply at frame
+//!   boundaries (mocap dropout, loss, latency, occlusion; MAVLink silent; mode changes
+//!   refused; servo silent or overloaded; gust, thrust loss, payload);
+//!   [`SimWorld::fault_state`] says what is active.
 //!
 //! # Simulated time on the wire
 //! The autopilot's rules run on simulated time: its 1 Hz heartbeat, the message intervals
@@ -145,6 +149,8 @@ pub struct WorldConfig {
     pub pacing: Pacing,
     /// Faults the emulators apply on the simulated clock ([`faults`]); empty: none.
     pub faults: FaultSchedule,
+    /// The autopilot keeps every message it received (see `FcConfig::record`).
+    pub record_traffic: bool,
 }
 
 impl WorldConfig {
@@ -164,6 +170,7 @@ impl WorldConfig {
             servo_baud: None,
             pacing: Pacing::Lockstep,
             faults: FaultSchedule::default(),
+            record_traffic: true,
         }
     }
 
@@ -350,6 +357,7 @@ impl SimWorld {
         let vehicle = PlantVehicle::new(plant, vcfg, Some(joints))?;
         let mut fcfg = FcConfig::new(cfg.personality, SocketAddr::from((Ipv4Addr::LOCALHOST, 0)));
         fcfg.setpoint_latency_s = sc.autopilot.setpoint_latency_s;
+        fcfg.record = cfg.record_traffic;
         if cfg.personality == Personality::Ardupilot
             && !cfg.fc_params.iter().any(|(n, _)| n == "GUID_OPTIONS")
         {

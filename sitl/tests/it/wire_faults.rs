@@ -592,3 +592,170 @@ fn given_a_15_percent_thrust_loss_then_the_mass_estimate_absorbs_it_and_it_flies
         "flew on; mission flown and landed",
     );
 }
+
+/// A model the companion must refuse before anything moves: `wire::run` fails with the
+/// policy error, before the link opens (so nothing armed) and before a log was created.
+fn assert_refused(tag: &str, onnx: &[u8], json: Option<String>, expect: &str) {
+    let d = log_dir(tag);
+    std::fs::create_dir_all(&d).unwrap();
+    let path = d.join("p.onnx");
+    if !onnx.is_empty() {
+        std::fs::write(&path, onnx).unwrap();
+    }
+    if let Some(j) = json {
+        std::fs::write(d.join("p.json"), j).unwrap();
+    }
+    let mut cfg = Config::default();
+    cfg.arm.policy_onnx = Some(path.display().to_string());
+    let logs = d.join("logs");
+    let r = wire::run(
+        &scenario(tag, 10.0),
+        &cfg,
+        &WireOptions {
+            log_dir: logs.clone(),
+            ..WireOptions::default()
+        },
+    );
+    let e = match r {
+        Err(wire::WireError::Companion(osprey::runtime::run::RunError::Policy(e))) => e.to_string(),
+        other => panic!("{tag}: expected a policy refusal, got {other:?}"),
+    };
+    eprintln!("{tag}: {e}");
+    assert!(e.contains(expect), "{tag}: {e}");
+    assert!(!logs.exists(), "no log before the policy is accepted");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+fn policy_spec(bytes: &[u8]) -> String {
+    use osprey::arm::ObservationKind;
+    use osprey::arm::spec::{JointLimitsSpec, PolicySpec, TrainingSpec, sha256_hex};
+    PolicySpec::for_mlp(
+        ObservationKind::Paper,
+        JointLimitsSpec {
+            min_rad: [3.15, -2.6],
+            max_rad: [6.25, 2.6],
+        },
+        sha256_hex(bytes),
+        TrainingSpec {
+            command: "test".into(),
+            seed: 1,
+            episodes: 1,
+            wall_s: 0.0,
+            git_rev: "test".into(),
+        },
+    )
+    .to_json()
+}
+
+fn mlp(n_in: usize, n_out: usize) -> Vec<u8> {
+    use osprey::arm::onnx::{Activation, Dense, export_mlp};
+    let layer = Dense {
+        n_in,
+        n_out,
+        weight: vec![0.0; n_in * n_out],
+        bias: vec![0.0; n_out],
+    };
+    export_mlp("obs", "action", &[(layer, Activation::Tanh)]).unwrap()
+}
+
+#[test]
+fn given_a_missing_corrupt_or_wrong_shape_model_then_the_wire_companion_refuses_before_flying() {
+    let good = mlp(7, 2);
+    // Missing: no model (a spec next to where it should be), then no spec either.
+    assert_refused("onnx-missing", &[], Some(policy_spec(&good)), "p.onnx");
+    assert_refused("onnx-and-spec-missing", &[], None, "p.json");
+    // Corrupted: the bytes on disk are not the ones the spec's sha256 names.
+    let mut bad = good.clone();
+    let n = bad.len() / 2;
+    bad[n] ^= 0xff;
+    assert_refused("onnx-corrupt", &bad, Some(policy_spec(&good)), "sha256");
+    // Not an ONNX file at all, with a spec that matches its (garbage) bytes.
+    let junk = b"this is not a model".to_vec();
+    assert_refused("onnx-junk", &junk, Some(policy_spec(&junk)), "not a model");
+    // Wrong shape: 7 → 3 where the spec (and the arm) want 7 → 2.
+    let wide = mlp(7, 3);
+    assert_refused("onnx-shape", &wide, Some(policy_spec(&wide)), "[-1, 3]");
+    if let Ok(dir) = std::env::var("OSPREY_CAMPAIGN_DIR") {
+        let _ = std::fs::write(
+            Path::new(&dir).join("14.md"),
+            "| ONNX model missing / corrupt (sha256) / not ONNX / 7→3 | start-up check (policy load) | refused | no flight: `wire::run` → policy error before the link opens, no log | – | – | – | – | – |\n",
+        );
+    }
+}
+
+/// The wall clock (`SystemTime`) never times anything in flight: the runtime, estimator,
+/// guards, mission and log stamps run on the injected `Clock` (monotonic on the vehicle,
+/// simulated here), and the log maps stamps to UTC through one epoch read at creation. So a
+/// wall-clock jump (NTP step, GPS time, an operator's `date -s`) mid-flight changes nothing
+/// but nothing could show it either — hence this check of the sources: the only reads of
+/// `SystemTime::now` in the library are the log's epoch/file name helper, and no core module
+/// reads `Instant::now` (the shells' uses are wall-time timeouts, which are monotonic).
+#[test]
+fn given_the_flight_code_then_wall_clock_reads_are_confined_to_the_log_epoch() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../src");
+    let mut system_now = Vec::new();
+    let mut instant_in_core = Vec::new();
+    let mut stack = vec![src.clone()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+                continue;
+            }
+            if p.extension().is_none_or(|x| x != "rs") {
+                continue;
+            }
+            let rel = p.strip_prefix(&src).unwrap().display().to_string();
+            let text = std::fs::read_to_string(&p).unwrap();
+            // Tests may do what they like.
+            let code = text.split("#[cfg(test)]").next().unwrap_or("");
+            if code.contains("SystemTime::now") {
+                system_now.push(rel.clone());
+            }
+            let core = [
+                "control/",
+                "estimate/",
+                "traj/",
+                "runtime/guards",
+                "runtime/tick.rs",
+                "runtime/mission.rs",
+                "frames.rs",
+            ];
+            if core.iter().any(|c| rel.starts_with(c)) && code.contains("Instant::now") {
+                instant_in_core.push(rel);
+            }
+        }
+    }
+    system_now.sort();
+    // cli/ may print UTC times for humans; the flight library reads it only for the log epoch.
+    let lib: Vec<&String> = system_now
+        .iter()
+        .filter(|p| !p.starts_with("cli/"))
+        .collect();
+    // log/writer.rs: the log's UTC epoch and file name, read once at creation.
+    // io/mavlink/signing.rs: MAVLink 2 signing timestamps are wall time by the spec; the
+    //   Signer keeps them strictly increasing (max(now, last + 1)), so a backward jump cannot
+    //   make the autopilot reject our frames as replays.
+    // arm/ort_runtime.rs: a unique scratch-directory name when provisioning the runtime
+    //   library (before any flight).
+    assert_eq!(
+        lib,
+        [
+            "arm/ort_runtime.rs",
+            "io/mavlink/signing.rs",
+            "log/writer.rs"
+        ],
+        "a new wall-clock read: {system_now:?}"
+    );
+    assert!(
+        instant_in_core.is_empty(),
+        "Instant::now in core code: {instant_in_core:?}"
+    );
+    if let Ok(dir) = std::env::var("OSPREY_CAMPAIGN_DIR") {
+        let _ = std::fs::write(
+            Path::new(&dir).join("15.md"),
+            "| wall clock jump | none needed: flight timing is on the injected monotonic/simulated clock; UTC only from the log's epoch (source check) | – | unaffected by construction | – | – | – | – | – |\n",
+        );
+    }
+}
