@@ -74,12 +74,16 @@ pub struct RunOptions {
     /// client hands over the decoded frame, instead of on `clock` from the packet's receipt
     /// stamp: for a simulated `clock`, on which no time passes within a tick.
     pub wall_latency: bool,
-    /// Told after every tick: (the tick had a vehicle frame, it sent a setpoint). The
+    /// Told after every tick: (the tick had a NatNet frame, it sent a setpoint). The
     /// lockstep SITL uses it to know the companion is done with a frame.
     pub on_tick: Option<Sender<(bool, bool)>>,
     /// Longest wait for the previous tick's servo cycle before a tick (see
     /// [`ARM_CYCLE_WAIT`], the flight value).
     pub arm_cycle_wait: Duration,
+    /// Keep a [`TraceRow`] and the arm goal of every tick in the report (SITL scorecards and
+    /// comparisons). Off for `osprey fly`: on a long flight they are what grows (≈ 150 B a
+    /// tick, 65 MB an hour at 120 Hz); the flight log has it all anyway.
+    pub keep_trace: bool,
 }
 
 /// One tick, for scorecards and comparisons.
@@ -209,6 +213,8 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
     // The arm policy before any device: a model that does not match its spec is refused
     // before anything moves.
     let policy = crate::runtime::policy_goals::load(cfg)?;
+    // …and a log directory that cannot take the log (full, read-only, not a directory).
+    crate::log::check_room(&opts.log_dir, crate::log::ROOM_PROBE_BYTES)?;
 
     // Devices. The link first: nothing else matters without an autopilot.
     let mut lo = LinkOptions::from_config(&cfg.autopilot)?;
@@ -331,6 +337,10 @@ fn control_loop(
     let mut arm_requested = u64::from(opts.use_arm);
     let mut heartbeat_last: Option<Stamp> = None;
     let mut link_events = link.event_cursor();
+    let mut log_failed = false;
+    let mut compute_kept = Decimator::default();
+    let mut latency_kept = Decimator::default();
+    let mut engage_failed = false;
     let flag = |f: &mut Vec<String>, what: &str| {
         if !f.iter().any(|x| x == what) {
             f.push(what.to_string());
@@ -452,6 +462,10 @@ fn control_loop(
         for (level, text) in &m.events {
             log_event(*level, "mission", text.clone(), now);
         }
+        if mission.engage_failed() && !engage_failed {
+            engage_failed = true;
+            flag(&mut report.failsafes, "engage_refused");
+        }
         match m.action {
             MissionAction::EngageAndArm => send_cmd(cmd_tx, Cmd::EngageAndArm, report),
             MissionAction::Land => companion.request_land(),
@@ -499,7 +513,7 @@ fn control_loop(
         } else {
             ready.secs_since(t0) * 1e6
         };
-        report.compute_us.push(compute_us);
+        compute_kept.push(&mut report.compute_us, compute_us, opts.keep_trace);
 
         match out.command {
             FlightCommand::Attitude(c) => {
@@ -517,7 +531,7 @@ fn control_loop(
                             } else {
                                 sent.secs_since(rx) * 1e6
                             };
-                            report.latency_us.push(us);
+                            latency_kept.push(&mut report.latency_us, us, opts.keep_trace);
                             out.record.timing.mocap_to_setpoint_us = Some(us);
                         }
                         if let Some(s) = out.record.setpoint.as_mut() {
@@ -561,7 +575,7 @@ fn control_loop(
                 a.goal = out.arm_goal_rad;
             }
         }
-        if let Some(g) = out.arm_goal_rad {
+        if let Some(g) = out.arm_goal_rad.filter(|_| opts.keep_trace) {
             report.arm_goals_sent.push(g);
         }
         // One bus cycle per tick (goal write, state read), on the arm's own thread.
@@ -583,6 +597,17 @@ fn control_loop(
         }
 
         out.record.timing.compute_us = compute_us;
+        // The disk filled or went away in flight: say so everywhere that may still work, and
+        // fly on (the flight matters more than its log).
+        if log.writer_failed() && !log_failed {
+            log_failed = true;
+            flag(&mut report.failsafes, "log_write_failed");
+            let why = "flight log: a write failed (disk full or gone); the log is incomplete, \
+                       flying on";
+            eprintln!("error: {why}");
+            report.errors.push(why.to_string());
+            log_event(Level::Error, "log", why.to_string(), now);
+        }
         let _ = log.tick(&out.record);
         for e in out.events.drain(..) {
             let _ = log.event(e);
@@ -596,20 +621,24 @@ fn control_loop(
             flag(&mut report.failsafes, "pilot_takeover");
         }
         let sent_thrust = out.record.setpoint.map(|s| s.thrust_norm);
-        report.trace.push(TraceRow {
-            t_s: now.as_secs_f64(),
-            est_pos_w_m: out.record.estimate.pos_w_m.into(),
-            ref_pos_w_m: m.reference.pos_w_m.into(),
-            mass_est_kg: companion.controller().mass_estimate_kg(),
-            thrust_norm: sent_thrust,
-            flying: m.phase == Phase::Flying,
-            att_sp_w_flu: out.record.setpoint.map(|s| s.att_w_flu),
-        });
+        if opts.keep_trace {
+            report.trace.push(TraceRow {
+                t_s: now.as_secs_f64(),
+                est_pos_w_m: out.record.estimate.pos_w_m.into(),
+                ref_pos_w_m: m.reference.pos_w_m.into(),
+                mass_est_kg: companion.controller().mass_estimate_kg(),
+                thrust_norm: sent_thrust,
+                flying: m.phase == Phase::Flying,
+                att_sp_w_flu: out.record.setpoint.map(|s| s.att_w_flu),
+            });
+        }
         if report.flying_from_s.is_none() && m.phase == Phase::Flying {
             report.flying_from_s = mission.elapsed_s(now).map(|e| now.as_secs_f64() - e);
         }
         if let Some(tx) = &opts.on_tick {
-            let _ = tx.send((sample.is_some(), sent_thrust.is_some()));
+            // "Had a frame": a NatNet frame was received, tracked or not (an occluded
+            // vehicle's frames still pace the lockstep world).
+            let _ = tx.send((received.is_some(), sent_thrust.is_some()));
         }
         for (level, text) in ev_rx.try_iter() {
             if level >= Level::Error {
@@ -627,6 +656,42 @@ fn control_loop(
         }
     }
     Ok(())
+}
+
+/// Timing samples kept for the report's percentiles without growing for ever: every sample
+/// up to [`Decimator::CAP`], then every 2nd, every 4th, … (the kept half thinned each time
+/// the vector fills), so a long flight keeps an evenly spread subset in bounded memory.
+/// With `keep_all` (SITL scorecards) every sample is kept.
+#[derive(Debug, Default)]
+struct Decimator {
+    stride: u64,
+    seen: u64,
+}
+
+impl Decimator {
+    const CAP: usize = 1 << 16;
+
+    fn push(&mut self, v: &mut Vec<f64>, x: f64, keep_all: bool) {
+        if keep_all {
+            v.push(x);
+            return;
+        }
+        let stride = self.stride.max(1);
+        if self.seen % stride == 0 {
+            if v.len() >= Self::CAP {
+                let mut i = 0;
+                v.retain(|_| {
+                    i += 1;
+                    i % 2 == 1
+                });
+                self.stride = stride * 2;
+            }
+            if self.seen % self.stride.max(1) == 0 {
+                v.push(x);
+            }
+        }
+        self.seen += 1;
+    }
 }
 
 fn send_cmd(tx: &Sender<Cmd>, c: Cmd, report: &mut RunReport) {
@@ -734,4 +799,36 @@ fn spawn_arm(
             drop(arm);
         })
         .map_err(|e| RunError::Thread(format!("arm thread: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Decimator;
+
+    #[test]
+    fn given_a_long_run_then_the_timing_samples_stay_bounded_and_evenly_spread() {
+        let mut d = Decimator::default();
+        let mut v = Vec::new();
+        let n = 10 * Decimator::CAP as u64 + 123;
+        for i in 0..n {
+            d.push(&mut v, i as f64, false);
+        }
+        assert!(v.len() <= Decimator::CAP, "{}", v.len());
+        assert!(v.len() >= Decimator::CAP / 4, "{}", v.len());
+        // Evenly spread over the whole run: the median of the kept samples is the run's.
+        let mut s = v.clone();
+        s.sort_by(f64::total_cmp);
+        let median = s[s.len() / 2];
+        assert!(
+            (median / n as f64 - 0.5).abs() < 0.02,
+            "median {median} of {n}"
+        );
+        // Keeping everything keeps everything.
+        let mut all = Vec::new();
+        let mut d = Decimator::default();
+        for i in 0..1000 {
+            d.push(&mut all, f64::from(i), true);
+        }
+        assert_eq!(all.len(), 1000);
+    }
 }
