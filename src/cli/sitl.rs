@@ -105,7 +105,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         attitude,
         gains,
-        faults: Default::default(),
+        ..RunOptions::default()
     };
     let started = Instant::now();
     let result = Scenario::load(&args.scenario)

@@ -105,6 +105,9 @@ pub struct RunOptions {
     pub gains: GainSet,
     /// Faults injected into the companion's inputs (guard scenario tests).
     pub faults: Faults,
+    /// Fly the scenario's vehicle with this frame mass m_q instead of its file's, kg (the
+    /// arm is unchanged): `osprey tune --from-log` flies the mass a real flight identified.
+    pub quad_mass_kg: Option<f64>,
 }
 
 /// Faults the fast world can inject, each a window `[from, to)` of simulated seconds.
@@ -321,7 +324,13 @@ pub fn run(
     };
     let seed = opts.seed.unwrap_or(scenario.seed);
     let path = opts.attitude.unwrap_or(scenario.autopilot.attitude);
-    let params = scenario.vehicle_params()?;
+    let mut params = scenario.vehicle_params()?;
+    if let Some(m) = opts.quad_mass_kg {
+        params.quad.mass_kg = m;
+        params
+            .validate()
+            .map_err(|e| setup(format!("quad_mass_kg = {m}: {e}")))?;
+    }
     let env = EnvironmentParams {
         wind: scenario.wind.clone(),
         ..EnvironmentParams::default()
@@ -557,8 +566,9 @@ pub fn run(
         };
 
         let q = s.configuration();
-        let m = plant.model().mass_matrix(&q);
-        let b = plant.model().bias(&q, &s.nu(), g);
+        // One evaluation of the dynamics blocks for both (the sweep of `osprey tune` flies
+        // hundreds of these runs; identical to mass_matrix + bias bit for bit).
+        let (m, b) = plant.model().mass_matrix_and_bias(&q, &s.nu(), g);
         let rw = crate::plant::rotors::wrench(&params.rotors, &s.motor_rad_s);
         let f_w = s.att_bw * Vector3::new(0.0, 0.0, rw.thrust_n);
         let base_force = nalgebra::SVector::<f64, 6>::from_iterator(

@@ -296,6 +296,23 @@ impl Model {
         t * bt.bias
     }
 
+    /// M(q) and C(q,ν)ν + G(q) from one evaluation of the blocks, for callers that need both
+    /// every step (the fast SITL's servo model). Equal bit for bit to [`Self::mass_matrix`]
+    /// and [`Self::bias`]: the mass blocks read only η, never ν or g (tested).
+    pub fn mass_matrix_and_bias(
+        &self,
+        q: &Configuration,
+        nu: &Vector8,
+        gravity_m_s2: f64,
+    ) -> (Matrix8, Vector8) {
+        let omega = nu.fixed_rows::<3>(IDX_RATE).into_owned();
+        let eta_rate = nu.fixed_rows::<2>(IDX_JOINT).into_owned();
+        let g_b = Self::gravity_b(&q.att_bw, gravity_m_s2);
+        let bt = self.body_terms(&q.eta_rad, &omega, &eta_rate, &g_b);
+        let t = t_matrix(&q.att_bw.to_rotation_matrix().into_inner());
+        (t * bt.m * t.transpose(), t * bt.bias)
+    }
+
     /// G(q) alone: the bias at ν = 0.
     pub fn gravity_vector(&self, q: &Configuration, gravity_m_s2: f64) -> Vector8 {
         self.bias(q, &Vector8::zeros(), gravity_m_s2)

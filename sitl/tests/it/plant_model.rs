@@ -179,6 +179,20 @@ proptest! {
         let ke = m.kinetic_energy(&c, &n);
         prop_assert!((0.5 * n.dot(&(mm * n)) - ke).abs() <= 1e-12 * ke.max(1e-3));
     }
+
+    /// The fast SITL's one-call form is the two separate calls, bit for bit.
+    #[test]
+    fn mass_matrix_and_bias_equal_the_separate_calls_exactly(
+        (qe, qe_dot, _f) in state_strategy(),
+        payload in any::<bool>(),
+    ) {
+        let m = model(payload);
+        let c = config(&qe);
+        let n = nu(&qe, &qe_dot);
+        let (mm, b) = m.mass_matrix_and_bias(&c, &n, G);
+        prop_assert_eq!(mm, m.mass_matrix(&c));
+        prop_assert_eq!(b, m.bias(&c, &n, G));
+    }
 }
 
 /// 200 seeded random states (with and without payload): worst relative residual.
