@@ -19,6 +19,8 @@
 //!   around the plant) on one simulated clock, lockstep or real time.
 //! * [`train`] — the DDPG arm-policy environment (eq. 16 reward) and evaluation; the trainer
 //!   itself (candle) with the `train` feature.
+//! * [`tune`] — `osprey tune`'s sweep of the mass projection bounds and the adaptive/robust
+//!   gains over payload cases in the fast SITL (rayon), its cost, CSV and heatmap.
 
 pub mod coupling;
 pub mod fast;
@@ -28,5 +30,6 @@ pub mod motive;
 pub mod plant;
 pub mod servo;
 pub mod train;
+pub mod tune;
 pub mod wire;
 pub mod world;

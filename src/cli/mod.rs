@@ -15,6 +15,7 @@ pub mod mocap;
 mod signals;
 pub mod sitl;
 pub mod train;
+pub mod tune;
 
 #[derive(Debug, Parser)]
 #[command(name = "osprey", version = osprey::VERSION, about, long_about = None)]
@@ -40,6 +41,8 @@ pub enum Command {
     Fly(fly::FlyArgs),
     /// Preflight checks against the real devices, without arming.
     Check(check::CheckArgs),
+    /// Sweep the mass projection bounds and adaptive/robust gains in the fast SITL; recommend a setting.
+    Tune(tune::TuneArgs),
     /// Train the DDPG arm policy (`--features train`), or evaluate a model (`--eval`).
     Train(train::TrainArgs),
 }
@@ -53,6 +56,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Fly(args) => fly::run(args),
         Command::Check(args) => check::run(args),
         Command::Train(args) => train::run(args),
+        Command::Tune(args) => tune::run(args),
     }
 }
 

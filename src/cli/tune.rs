@@ -1,0 +1,279 @@
+//! `osprey tune [--from-log FLIGHT.mcap] [--config FILE] [--mass-kg M] [--quick]
+//! [--duration-s S] [--out-dir DIR] [--jobs N] [--top N]`: sweep the mass projection bounds
+//! and the adaptive/robust gains in the fast SITL (`osprey_sitl::tune`, whose docs define the
+//! sweep and the cost), print the ranking, the comparison with the paper's [0.8, 1.8] kg and a
+//! config snippet; write `tune.csv` and `tune-heatmap.svg` to `--out-dir`.
+//!
+//! The centre of the sweep: the vehicle's empty mass (from `--from-log`'s identification,
+//! else `--mass-kg`, else the simulated vehicle's) and the gains of `--config` (else the
+//! log's config, else the defaults); with `--from-log`, ρm and ε come from the log's config
+//! and d from the disturbance level the flight's robust term estimated. The simulated
+//! vehicle flies the centre mass.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Args;
+use osprey::config::Config;
+use osprey_sitl::tune::{self, Centre, Report, SettingScore, SweepSpec, identify};
+
+use super::EXIT_USAGE;
+
+#[derive(Debug, Args)]
+pub struct TuneArgs {
+    /// Centre the sweep on the mass and disturbance level identified in this flight log.
+    #[arg(long, value_name = "FLIGHT.mcap")]
+    pub from_log: Option<PathBuf>,
+    /// Config whose gains are the sweep's centre (default: the log's, else built-in defaults).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The empty vehicle's total mass, kg (default: identified from the log, else the
+    /// simulated vehicle's).
+    #[arg(long)]
+    pub mass_kg: Option<f64>,
+    /// Reduced sweep (2 cases, 8 settings) for a quick look or CI.
+    #[arg(long)]
+    pub quick: bool,
+    /// Duration of every case, s (default 70; 30 with --quick).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Where tune.csv and tune-heatmap.svg go.
+    #[arg(long, default_value = ".")]
+    pub out_dir: PathBuf,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Settings to list.
+    #[arg(long, default_value_t = 5)]
+    pub top: usize,
+}
+
+pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
+    let mut notes = Vec::new();
+    let identified = match &args.from_log {
+        Some(path) => {
+            let log = match osprey::log::reader::read_file(path) {
+                Ok(l) => l,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return Ok(ExitCode::from(EXIT_USAGE));
+                }
+            };
+            match identify::identify(&log) {
+                Ok(id) => Some(id),
+                Err(e) => {
+                    eprintln!("error: {}: {e}", path.display());
+                    return Ok(ExitCode::from(EXIT_USAGE));
+                }
+            }
+        }
+        None => None,
+    };
+    let base = match (
+        &args.config,
+        identified.as_ref().and_then(|i| i.logged_config.clone()),
+    ) {
+        (Some(p), _) => Config::load(p)?,
+        (None, Some(c)) => c,
+        (None, None) => Config::default(),
+    };
+    // The simulated vehicle: its arm is kept, its frame mass set so the total is the centre.
+    let template = tune::Case::new(tune::Figure::HoverReach, 0.0, 1, 20.0)?;
+    let vehicle = template.scenario.vehicle_params()?;
+    let sim_mass = vehicle.total_mass_kg();
+    let arm_mass = sim_mass - vehicle.quad.mass_kg;
+    let (mass, source) = match (args.mass_kg, &identified) {
+        (Some(m), _) => (m, "--mass-kg".to_string()),
+        (None, Some(id)) => (
+            id.mass_kg,
+            format!(
+                "identified in {} ({} airborne samples)",
+                args.from_log
+                    .as_ref()
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_default(),
+                id.samples
+            ),
+        ),
+        (None, None) => (sim_mass, "the simulated vehicle's".to_string()),
+    };
+    if !(mass.is_finite() && mass > arm_mass + 0.1 && mass < 20.0) {
+        eprintln!(
+            "error: vehicle mass {mass} kg: must be above the arm's {arm_mass:.2} kg + 0.1 kg and below 20 kg"
+        );
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
+    let quad_mass = ((mass - sim_mass).abs() > 1e-9).then_some(mass - arm_mass);
+    let mut centre = Centre::new(mass, &base.position, source);
+    if let Some(id) = &identified {
+        // The robust bound d centred on the level the flight needed (at least a floor, so
+        // that the d grid's factors stay distinct).
+        centre.robust_d_m_s2 = id.disturbance_m_s2.max(0.01);
+        notes.extend(id.notes.iter().cloned());
+    }
+    let duration = args
+        .duration_s
+        .unwrap_or(if args.quick { 30.0 } else { 70.0 });
+    let spec = if args.quick {
+        SweepSpec::quick(centre, quad_mass, duration)
+    } else {
+        SweepSpec::default_sweep(centre, quad_mass, duration)
+    };
+    let spec = match spec {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
+    let total = spec.total_runs();
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} flights ({eta} left)",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let report = tune::sweep(spec, &base, args.jobs, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+
+    std::fs::create_dir_all(&args.out_dir)
+        .with_context(|| format!("creating {}", args.out_dir.display()))?;
+    let csv = args.out_dir.join("tune.csv");
+    let svg = args.out_dir.join("tune-heatmap.svg");
+    std::fs::write(&csv, report.csv()).with_context(|| format!("writing {}", csv.display()))?;
+    std::fs::write(&svg, report.heatmap_svg())
+        .with_context(|| format!("writing {}", svg.display()))?;
+    print!("{}", summary(&report, args.top, &notes));
+    println!("wrote {} and {}", csv.display(), svg.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn setting_line(s: &SettingScore) -> String {
+    let p = &s.setting;
+    format!(
+        "[{:.2}, {:.2}] kg  ρm {:<6} d {:<6} ε {:<6} cost {:>8.3}  worst {:>8.3}  {:<6} {}",
+        p.mass_min_kg,
+        p.mass_max_kg,
+        p.rho_m,
+        p.robust_d_m_s2,
+        p.robust_eps_m_s,
+        s.cost,
+        s.cost_worst,
+        s.stage.name(),
+        if s.contains_truth {
+            "contains every true mass"
+        } else {
+            "EXCLUDES a true mass"
+        }
+    )
+}
+
+fn case_line(name: &str, r: &Result<tune::RunScore, String>) -> String {
+    match r {
+        Ok(r) => format!(
+            "    {name:<26} cost {:>7.3}  pos rms {:.2} cm  pick/drop rms {}  pinned {:>5.1} %  failsafes {}{}",
+            r.cost,
+            r.pos_rms_m * 100.0,
+            r.pos_rms_pickdrop_m
+                .map_or("-".to_string(), |v| format!("{:.2} cm", v * 100.0)),
+            r.pinned_frac * 100.0,
+            if r.failsafes.is_empty() {
+                "none".to_string()
+            } else {
+                r.failsafes.join(" ")
+            },
+            if r.crashed { "  CRASHED" } else { "" }
+        ),
+        Err(e) => format!("    {name:<26} failed: {e}"),
+    }
+}
+
+/// The text `osprey tune` prints (tested through the binary).
+pub fn summary(report: &Report, top: usize, notes: &[String]) -> String {
+    let spec = &report.spec;
+    let c = &spec.centre;
+    let mut o = String::new();
+    o.push_str(&format!(
+        "osprey tune: {} flights ({} settings × {} cases of {:.0} s) in {:.1} s wall on {} threads\n",
+        report.runs,
+        report.ranked.len(),
+        spec.cases.len(),
+        spec.cases.first().map_or(0.0, |k| k.scenario.duration_s),
+        report.wall_s,
+        report.threads
+    ));
+    o.push_str(&format!(
+        "centre: mass {:.3} kg ({}), ρm {}, d {} m/s², ε {} m/s\n",
+        c.mass_kg, c.source, c.rho_m, c.robust_d_m_s2, c.robust_eps_m_s
+    ));
+    for n in notes {
+        o.push_str(&format!("note: {n}\n"));
+    }
+    o.push_str(&format!(
+        "true total masses: {} kg\n",
+        spec.true_masses_kg()
+            .iter()
+            .map(|m| format!("{m:.2}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+    o.push_str("cost = mean over cases of 100·pickdrop_rms/m + 100·rms/m + 10·pinned + 5·failsafes + 50·crashed (lower is better)\n");
+    o.push_str(&format!(
+        "best {} of {}:\n",
+        top.min(report.ranked.len()),
+        report.ranked.len()
+    ));
+    for (i, s) in report.ranked.iter().take(top).enumerate() {
+        o.push_str(&format!("  {:>2}. {}\n", i + 1, setting_line(s)));
+    }
+    let rec = report.recommended();
+    o.push_str(&format!("\nrecommended: {}\n", setting_line(rec)));
+    for (case, r) in spec.cases.iter().zip(&rec.runs) {
+        o.push_str(&case_line(&case.name, r));
+        o.push('\n');
+    }
+    if let Some(p) = report.paper() {
+        o.push_str(&format!("paper's bounds: {}\n", setting_line(p)));
+        for (case, r) in spec.cases.iter().zip(&p.runs) {
+            o.push_str(&case_line(&case.name, r));
+            o.push('\n');
+        }
+        let outside: Vec<usize> = spec
+            .cases
+            .iter()
+            .enumerate()
+            .filter(|(_, k)| {
+                k.true_masses_kg(c.mass_kg)
+                    .iter()
+                    .any(|&m| !p.setting.contains(m))
+            })
+            .map(|(i, _)| i)
+            .collect();
+        for i in outside {
+            let cost = |s: &SettingScore| s.runs[i].as_ref().map_or(f64::INFINITY, |r| r.cost);
+            let (a, b) = (cost(rec), cost(p));
+            o.push_str(&format!(
+                "on {} (total {:.2} kg, outside [{}, {}] kg): recommended cost {:.3} vs paper's bounds {:.3}: {}\n",
+                spec.cases[i].name,
+                c.mass_kg + spec.cases[i].payload_kg,
+                p.setting.mass_min_kg,
+                p.setting.mass_max_kg,
+                a,
+                b,
+                if a < b { "recommended is better" } else { "recommended is NOT better" }
+            ));
+        }
+        if let Some(rb) = report.recommended_bounds_at_centre() {
+            o.push_str(&format!(
+                "bounds alone (centre gains): [{}, {}] kg cost {:.3} vs paper's {:.3}\n",
+                rb.setting.mass_min_kg, rb.setting.mass_max_kg, rb.cost, p.cost
+            ));
+        }
+    }
+    o.push_str("\n# paste into the vehicle config (osprey tune):\n");
+    o.push_str(&rec.setting.snippet(c.mass_kg));
+    o
+}
