@@ -1,5 +1,7 @@
-//! `osprey fly --config FILE --mission FILE [--log-dir DIR] [--no-arm] [--controller NAME]`:
-//! preflight, then fly the mission on the real vehicle (`osprey::runtime::run::fly`).
+//! `osprey fly --config FILE --mission FILE [--log-dir DIR] [--no-arm] [--controller NAME]
+//! [--realtime-priority N]`: preflight, then fly the mission on the real vehicle
+//! (`osprey::runtime::run::fly`); optionally under SCHED_FIFO with locked memory
+//! (`cli::realtime`: a refusal is reported and the flight goes on at normal priority).
 //! Ctrl-C / SIGTERM lands; a pilot mode change stops Osprey commanding.
 
 use std::path::PathBuf;
@@ -33,6 +35,10 @@ pub struct FlyArgs {
     pub no_arm: bool,
     #[arg(long, default_value = registry::PRIMARY)]
     pub controller: String,
+    /// Run under SCHED_FIFO at this priority (1-99) with memory locked (mlockall); if the
+    /// system refuses, say why and fly at normal priority.
+    #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub realtime_priority: Option<i32>,
 }
 
 pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
@@ -43,6 +49,19 @@ pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
         eprintln!("error: {e}");
         eprintln!("error: not flying");
         return Ok(ExitCode::from(EXIT_USAGE));
+    }
+    if let Some(priority) = args.realtime_priority {
+        // Before preflight: the runtime's threads, spawned later, inherit the policy.
+        let rt = super::realtime::apply(priority);
+        if !rt.applied.is_empty() {
+            eprintln!("realtime: {}", rt.applied.join(", "));
+        }
+        for r in &rt.refused {
+            eprintln!("warning: {r}");
+        }
+        if !rt.refused.is_empty() {
+            eprintln!("warning: continuing without it (normal scheduling)");
+        }
     }
     let clock = Arc::new(MonotonicClock::new());
     let use_arm = !args.no_arm && mission.preflight.require_arm;

@@ -12,6 +12,7 @@ pub mod check;
 pub mod config;
 pub mod fly;
 pub mod mocap;
+mod realtime;
 mod signals;
 pub mod sitl;
 pub mod train;

@@ -1,6 +1,7 @@
-//! The files in `hw/` a lab installs on the real vehicle: the autopilot parameter files and
-//! the U2D2 udev rule are parsed as their consumers parse them, and the values the companion
-//! relies on are checked against the companion's own code and `hw/f450-xh430.toml`.
+//! The files in `hw/` a lab installs on the real vehicle: the autopilot parameter files, the
+//! udev rules and the systemd unit are parsed as their consumers parse them, and the values
+//! the companion relies on are checked against the companion's own code, the binary's command
+//! line and `hw/f450-xh430.toml` (device names, rates, group, limits).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -212,53 +213,267 @@ fn ardupilot_reads_thrust_as_thrust_and_navigates_on_the_mocap() {
     assert_eq!(baud, i64::from(companion_baud()), "SERIAL2_BAUD = {code}");
 }
 
-/// `KEY{attr}=="value"` / `KEY+="value"` pairs of the one rule in the file.
-fn udev_rule() -> Vec<(String, String, String)> {
-    let text = read("99-osprey-u2d2.rules");
-    let rules: Vec<&str> = text
-        .lines()
-        .filter(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
+/// One udev rule: its `KEY{attr}`, operator and value triples.
+type Rule = Vec<(String, String, String)>;
+
+/// Every rule of `hw/99-osprey.rules`, parsed as udev reads them: one rule per non-comment
+/// line, `KEY[{attr}]OP"value"` items separated by ", ".
+fn udev_rules() -> Vec<Rule> {
+    let text = read("99-osprey.rules");
+    let mut rules = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let mut rule = Vec::new();
+        for item in line.split(", ") {
+            let op_at = item
+                .find(['=', '+', '!', ':'])
+                .unwrap_or_else(|| panic!("line {}: no operator in {item:?}", n + 1));
+            let (key, rest) = item.split_at(op_at);
+            let op_len = rest
+                .find('"')
+                .unwrap_or_else(|| panic!("line {}: unquoted value in {item:?}", n + 1));
+            let (op, value) = rest.split_at(op_len);
+            assert!(
+                ["==", "!=", "=", "+=", ":="].contains(&op),
+                "line {}: operator {op:?} in {item:?}",
+                n + 1
+            );
+            assert!(value.len() >= 2 && value.ends_with('"'), "value {value:?}");
+            rule.push((
+                key.to_owned(),
+                op.to_owned(),
+                value[1..value.len() - 1].to_owned(),
+            ));
+        }
+        rules.push(rule);
+    }
+    rules
+}
+
+fn has(rule: &Rule, key: &str, op: &str, value: &str) -> bool {
+    rule.iter()
+        .any(|(k, o, v)| k == key && o == op && v == value)
+}
+
+/// The rule that creates `/dev/<name>`.
+fn rule_naming<'a>(rules: &'a [Rule], name: &str) -> &'a Rule {
+    let found: Vec<&Rule> = rules
+        .iter()
+        .filter(|r| has(r, "SYMLINK", "+=", name))
         .collect();
-    assert_eq!(rules.len(), 1, "one rule line: {rules:?}");
-    let mut out = Vec::new();
-    for item in rules[0].split(", ") {
-        let op_at = item
-            .find(['=', '+', '!', ':'])
-            .unwrap_or_else(|| panic!("no operator in {item:?}"));
-        let (key, rest) = item.split_at(op_at);
-        let op_len = rest
-            .find('"')
-            .unwrap_or_else(|| panic!("unquoted value in {item:?}"));
-        let (op, value) = rest.split_at(op_len);
+    assert_eq!(found.len(), 1, "one rule names /dev/{name}: {rules:?}");
+    found[0]
+}
+
+fn value<'a>(rule: &'a Rule, key: &str) -> Option<&'a str> {
+    rule.iter()
+        .find(|(k, o, _)| k == key && o == "==")
+        .map(|(_, _, v)| v.as_str())
+}
+
+/// The serial device of `autopilot.connection`.
+fn autopilot_device(config: &Config) -> String {
+    match Endpoint::parse(&config.autopilot.connection).unwrap() {
+        Endpoint::Serial { device, .. } => device,
+        other => panic!("hw config's autopilot link is not serial: {other:?}"),
+    }
+}
+
+#[test]
+fn udev_names_the_u2d2_dynamixel_and_sets_a_1_ms_latency_timer() {
+    let rules = udev_rules();
+    let rule = rule_naming(&rules, "dynamixel");
+    // Matches the U2D2's FTDI FT232H on its tty device (where the port's attributes exist).
+    assert!(has(rule, "ACTION", "==", "add"));
+    assert!(has(rule, "SUBSYSTEM", "==", "tty"));
+    assert!(has(rule, "ATTRS{idVendor}", "==", "0403"));
+    assert!(has(rule, "ATTRS{idProduct}", "==", "6014"));
+    // Assigns (=, not ==) the latency timer of the usb-serial port, the tty's parent.
+    assert!(
+        has(rule, "ATTR{device/latency_timer}", "=", "1"),
+        "{rule:?}"
+    );
+    assert!(has(rule, "ENV{ID_MM_DEVICE_IGNORE}", "=", "1"));
+    // The companion's config opens the name the rule creates.
+    let config = Config::load(&hw("f450-xh430.toml")).unwrap();
+    assert_eq!(config.arm.port, "/dev/dynamixel");
+}
+
+#[test]
+fn udev_names_the_telem2_link_pixhawk_and_the_config_and_params_agree() {
+    let rules = udev_rules();
+    let pixhawk = rule_naming(&rules, "pixhawk");
+    let dynamixel = rule_naming(&rules, "dynamixel");
+    assert!(has(pixhawk, "SUBSYSTEM", "==", "tty"));
+    // The two adapters can never get each other's name: they match different USB ids.
+    let id = |r: &Rule| {
+        (
+            value(r, "ATTRS{idVendor}").map(str::to_owned),
+            value(r, "ATTRS{idProduct}").map(str::to_owned),
+        )
+    };
+    assert!(id(pixhawk).1.is_some(), "the pixhawk rule matches a USB id");
+    assert_ne!(id(pixhawk), id(dynamixel));
+    // The companion opens /dev/pixhawk, at the rate both parameter files give TELEM2 (checked
+    // in the parameter tests above through companion_baud()); the files name the same device.
+    let config = Config::load(&hw("f450-xh430.toml")).unwrap();
+    assert_eq!(autopilot_device(&config), "/dev/pixhawk");
+    assert!(
+        !config.autopilot.connection.contains("ttyACM"),
+        "ttyACM is the Pixhawk's USB port, a different MAVLink instance from TELEM2"
+    );
+    for file in ["px4-params.params", "ardupilot.parm"] {
         assert!(
-            ["==", "!=", "=", "+=", ":="].contains(&op),
-            "operator {op:?} in {item:?}"
+            read(file).contains("serial:/dev/pixhawk:921600"),
+            "{file} documents the companion's end of TELEM2"
         );
-        assert!(value.len() >= 2 && value.ends_with('"'), "value {value:?}");
-        out.push((
-            key.to_owned(),
-            op.to_owned(),
-            value[1..value.len() - 1].to_owned(),
-        ));
+    }
+    assert_eq!(companion_baud(), 921_600);
+    // Both devices belong to one group, which the systemd unit's user joins.
+    let groups: Vec<&str> = rules
+        .iter()
+        .flat_map(|r| r.iter())
+        .filter(|(k, o, _)| k == "GROUP" && o == "=")
+        .map(|(_, _, v)| v.as_str())
+        .collect();
+    assert_eq!(groups, ["dialout", "dialout"]);
+}
+
+/// `[Section]` → key → values (a key may repeat, as systemd allows), `#`/`;` comments.
+fn systemd_unit() -> BTreeMap<String, BTreeMap<String, Vec<String>>> {
+    let text = read("osprey@.service");
+    let mut out: BTreeMap<String, BTreeMap<String, Vec<String>>> = BTreeMap::new();
+    let mut section: Option<String> = None;
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') || line.starts_with(';') {
+            continue;
+        }
+        assert!(
+            !line.ends_with('\\'),
+            "line {}: no continuation lines",
+            n + 1
+        );
+        if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            assert!(
+                ["Unit", "Service", "Install"].contains(&name),
+                "line {}: section [{name}]",
+                n + 1
+            );
+            section = Some(name.to_owned());
+            out.entry(name.to_owned()).or_default();
+            continue;
+        }
+        let sec = section
+            .clone()
+            .unwrap_or_else(|| panic!("line {}: a key before any section", n + 1));
+        let (k, v) = line
+            .split_once('=')
+            .unwrap_or_else(|| panic!("line {}: not KEY=VALUE: {line:?}", n + 1));
+        out.entry(sec)
+            .or_default()
+            .entry(k.trim().to_owned())
+            .or_default()
+            .push(v.trim().to_owned());
     }
     out
 }
 
+fn one<'a>(
+    unit: &'a BTreeMap<String, BTreeMap<String, Vec<String>>>,
+    section: &str,
+    key: &str,
+) -> &'a str {
+    let v = unit
+        .get(section)
+        .and_then(|s| s.get(key))
+        .unwrap_or_else(|| panic!("[{section}] {key} is not set"));
+    assert_eq!(v.len(), 1, "[{section}] {key} set {} times", v.len());
+    &v[0]
+}
+
 #[test]
-fn udev_names_the_u2d2_and_sets_a_1_ms_latency_timer() {
-    let rule = udev_rule();
-    let has = |key: &str, op: &str, value: &str| {
-        rule.iter()
-            .any(|(k, o, v)| k == key && o == op && v == value)
+fn the_systemd_unit_never_restarts_or_starts_at_boot_and_flies_the_configured_files() {
+    let unit = systemd_unit();
+    // One start is one flight (hw/osprey@.service says why).
+    assert_eq!(one(&unit, "Service", "Restart"), "no");
+    assert!(
+        !unit.contains_key("Install"),
+        "no [Install]: `systemctl enable` must not make power-on fly"
+    );
+    // SIGTERM is what `osprey fly` answers with a landing, and it gets time to land.
+    assert_eq!(one(&unit, "Service", "KillSignal"), "SIGTERM");
+    let stop: f64 = one(&unit, "Service", "TimeoutStopSec").parse().unwrap();
+    assert!(stop >= 30.0, "TimeoutStopSec = {stop}");
+
+    let exec: Vec<&str> = one(&unit, "Service", "ExecStart").split(' ').collect();
+    assert!(exec[0].starts_with('/') && exec[0].ends_with("/osprey"));
+    assert_eq!(exec[1], "fly");
+    let arg = |flag: &str| {
+        let i = exec
+            .iter()
+            .position(|a| *a == flag)
+            .unwrap_or_else(|| panic!("ExecStart has no {flag}"));
+        exec[i + 1]
     };
-    // Matches the U2D2's FTDI FT232H on its tty device (where the port's attributes exist).
-    assert!(has("SUBSYSTEM", "==", "tty"));
-    assert!(has("ATTRS{idVendor}", "==", "0403"));
-    assert!(has("ATTRS{idProduct}", "==", "6014"));
-    // Assigns (=, not ==) the latency timer of the usb-serial port, the tty's parent.
-    assert!(has("ATTR{device/latency_timer}", "=", "1"), "{rule:?}");
-    assert!(has("SYMLINK", "+=", "u2d2"));
-    // The companion's config opens the name the rule creates.
-    let config = Config::load(&hw("f450-xh430.toml")).unwrap();
-    assert_eq!(config.arm.port, "/dev/u2d2");
+    assert!(
+        arg("--mission").contains("%i"),
+        "the instance names the mission"
+    );
+    assert!(arg("--config").starts_with("/etc/osprey/"));
+    // The log directory is the one path the sandbox leaves writable.
+    let writable = one(&unit, "Service", "ReadWritePaths");
+    assert!(
+        arg("--log-dir").starts_with(writable),
+        "--log-dir {} outside ReadWritePaths {writable}",
+        arg("--log-dir")
+    );
+    // The limits permit what --realtime-priority asks for.
+    let prio: i64 = arg("--realtime-priority").parse().unwrap();
+    let limit: i64 = one(&unit, "Service", "LimitRTPRIO").parse().unwrap();
+    assert!(
+        (1..=99).contains(&prio) && prio <= limit,
+        "{prio} > {limit}"
+    );
+    assert_eq!(one(&unit, "Service", "LimitMEMLOCK"), "infinity");
+
+    // The devices are the udev rules' names and group.
+    let rules = udev_rules();
+    for name in ["pixhawk", "dynamixel"] {
+        rule_naming(&rules, name);
+        let device_unit = format!("dev-{name}.device");
+        for key in ["Requires", "After"] {
+            assert!(
+                one(&unit, "Unit", key).split(' ').any(|u| u == device_unit),
+                "[Unit] {key} lacks {device_unit}"
+            );
+        }
+    }
+    assert_eq!(one(&unit, "Service", "SupplementaryGroups"), "dialout");
+    // ONNX Runtime: the library file the pinned wheel contains.
+    let env = one(&unit, "Service", "Environment");
+    let path = env
+        .strip_prefix("ORT_DYLIB_PATH=")
+        .unwrap_or_else(|| panic!("Environment={env}"));
+    assert!(path.ends_with(&osprey::arm::ort_runtime::library_file_name()));
+}
+
+/// The unit's command line is one the binary accepts (clap refuses unknown flags with
+/// "unexpected argument"; here it gets as far as reading the missing config).
+#[test]
+fn the_systemd_units_command_line_parses() {
+    let unit = systemd_unit();
+    let exec = one(&unit, "Service", "ExecStart").replace("%i", "hover");
+    let args: Vec<&str> = exec.split(' ').skip(1).collect();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_osprey"))
+        .args(&args)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("unexpected argument"), "{err}");
+    assert!(err.contains("/etc/osprey/vehicle.toml"), "{err}");
+    assert_eq!(out.status.code(), Some(2), "{err}");
 }

@@ -5,6 +5,7 @@ mod cli_arm;
 mod cli_config;
 mod cli_mocap;
 mod cli_policy;
+mod cli_realtime;
 mod cli_tune;
 mod closed_loop_point_mass;
 mod common;

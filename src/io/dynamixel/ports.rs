@@ -42,7 +42,7 @@ pub fn available() -> Vec<PortInfo> {
         .collect()
 }
 
-/// The FTDI latency timer of `port` in ms (following symlinks such as `/dev/u2d2`), if the
+/// The FTDI latency timer of `port` in ms (following symlinks such as `/dev/dynamixel`), if the
 /// port is a USB-serial device that has one.
 pub fn latency_timer_ms(port: &Path) -> Option<u32> {
     let real: PathBuf = std::fs::canonicalize(port).ok()?;

@@ -1,0 +1,79 @@
+//! `osprey fly --realtime-priority N` where the system refuses SCHED_FIFO and mlockall: the
+//! child runs with RLIMIT_RTPRIO = 0 and RLIMIT_MEMLOCK = 0 (set with setrlimit between fork
+//! and exec) and, when the tests run as root, as user `nobody` (no CAP_SYS_NICE /
+//! CAP_IPC_LOCK, which would bypass the limits). Osprey must say what was refused and how to
+//! permit it, then go on to its preflight (which fails here: no autopilot, no mocap) rather
+//! than stop over the priority.
+
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn dir() -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli_realtime");
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn given_no_permission_when_asked_for_realtime_priority_then_it_says_why_and_flies_on() {
+    let d = dir();
+    let config = d.join("vehicle.toml");
+    // A link nobody answers on (discard port; Osprey binds nothing fixed for it) and no servo bus.
+    std::fs::write(
+        &config,
+        "[autopilot]\nconnection = \"udpout:127.0.0.1:9\"\n[mocap]\nserver_addr = \"127.0.0.1\"\nlocal_addr = \"127.0.0.1\"\ntransport = \"unicast\"\n",
+    )
+    .unwrap();
+    let mission = Path::new(env!("CARGO_MANIFEST_DIR")).join("hw/missions/hover.toml");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_osprey"));
+    cmd.args(["fly", "--config"])
+        .arg(&config)
+        .arg("--mission")
+        .arg(&mission)
+        .arg("--log-dir")
+        .arg(d.join("flights"))
+        .args(["--no-arm", "--realtime-priority", "50"]);
+    // SAFETY: only async-signal-safe calls (setrlimit, setgroups, setgid, setuid) between
+    // fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            let zero = libc::rlimit {
+                rlim_cur: 0,
+                rlim_max: 0,
+            };
+            if libc::setrlimit(libc::RLIMIT_RTPRIO, &zero) != 0
+                || libc::setrlimit(libc::RLIMIT_MEMLOCK, &zero) != 0
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::geteuid() == 0
+                && (libc::setgroups(0, std::ptr::null()) != 0
+                    || libc::setgid(65534) != 0
+                    || libc::setuid(65534) != 0)
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let out = cmd.output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    eprintln!("{err}");
+    assert!(
+        err.contains("real-time priority SCHED_FIFO 50 not permitted")
+            && err.contains("RLIMIT_RTPRIO is 0")
+            && err.contains("LimitRTPRIO=50"),
+        "{err}"
+    );
+    assert!(
+        err.contains("memory locking (mlockall) not permitted") && err.contains("LimitMEMLOCK"),
+        "{err}"
+    );
+    assert!(err.contains("continuing without it"), "{err}");
+    // It went on to the preflight, which fails for want of an autopilot: exit 1, not a crash.
+    assert!(err.contains("preflight failed"), "{err}");
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
