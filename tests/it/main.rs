@@ -6,6 +6,8 @@ mod cli_config;
 mod cli_fly_log;
 mod cli_mocap;
 mod cli_policy;
+mod cli_realtime;
+mod cli_tune;
 mod closed_loop_point_mass;
 mod common;
 mod control_attitude;
