@@ -44,6 +44,13 @@ pub struct TrainArgs {
     /// the 50 ms period from the previous set-point).
     #[arg(long, default_value = "absolute")]
     pub action: String,
+    /// Which periodic evaluation's actor to export: `return` (highest mean eq.-16 return) or
+    /// `final-error` (lowest mean final end-effector error).
+    #[arg(long, default_value = "return")]
+    pub select: String,
+    /// Steps of each periodic evaluation's episodes (20 targets from a training-only seed).
+    #[arg(long, default_value_t = 200)]
+    pub select_steps: usize,
     /// Evaluate this model (ONNX Runtime) instead of training.
     #[arg(long)]
     pub eval: Option<PathBuf>,
@@ -194,6 +201,11 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         .map_err(|e| anyhow::anyhow!("--action {}: {e}", args.action))?;
     cfg.env.beta_setpoint_per_rad = args.beta_setpoint;
     cfg.checkpoint_dir = args.checkpoints.clone();
+    cfg.select = args
+        .select
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--select {}: {e}", args.select))?;
+    cfg.eval_steps = args.select_steps.max(1);
     let mut command = format!(
         "osprey train --episodes {} --seed {} --out {} --obs {} --beta {},{}",
         args.episodes,
@@ -206,7 +218,12 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     if args.beta_setpoint != 0.0 {
         command.push_str(&format!(" --beta-setpoint {}", args.beta_setpoint));
     }
-    command.push_str(&format!(" --action {}", cfg.env.action.name()));
+    command.push_str(&format!(
+        " --action {} --select {} --select-steps {}",
+        cfg.env.action.name(),
+        args.select,
+        cfg.eval_steps
+    ));
     eprintln!("{command}");
     let bar = indicatif::ProgressBar::new(args.episodes as u64);
     bar.set_style(

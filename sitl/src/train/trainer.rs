@@ -11,6 +11,28 @@ use super::ddpg::{Agent, DdpgConfig, DdpgError, Scaling, Transition};
 use super::env::{ArmEnv, EnvConfig, EnvError};
 use super::eval::{self, EvalConfig, EvalError};
 
+/// Which periodic evaluation's actor is kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Selection {
+    /// The highest mean eq.-16 return (dominated by how fast the reach closes the distance).
+    Return,
+    /// The lowest mean final end-effector error (a miss of one target counts in full, so
+    /// the actor that reaches *every* target is kept; ties broken by return).
+    FinalError,
+}
+
+impl std::str::FromStr for Selection {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "return" => Ok(Selection::Return),
+            "final-error" => Ok(Selection::FinalError),
+            _ => Err(format!("unknown selection `{s}` (return, final-error)")),
+        }
+    }
+}
+
 /// Everything a training run needs (recorded in the model's JSON).
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct TrainConfig {
@@ -23,6 +45,7 @@ pub struct TrainConfig {
     pub eval_every: usize,
     pub eval_targets: usize,
     pub eval_steps: usize,
+    pub select: Selection,
     /// Directory for checkpoints (none = no checkpoints).
     #[serde(skip)]
     pub checkpoint_dir: Option<PathBuf>,
@@ -39,6 +62,7 @@ impl TrainConfig {
             eval_every: 25,
             eval_targets: 20,
             eval_steps: 200,
+            select: Selection::Return,
             checkpoint_dir: None,
         }
     }
@@ -124,7 +148,8 @@ pub fn train(
             .map(|v| v.as_slice().to_vec())
             .map_err(|e| TrainError::Observation(e.to_string()))
     };
-    let mut best: Option<(usize, f64, Vec<Vec<f32>>)> = None;
+    // (episode, selection score — higher is better, its return, weights)
+    let mut best: Option<(usize, (f64, f64), Vec<Vec<f32>>)> = None;
     let mut evals = Vec::new();
     let mut env_steps = 0u64;
     let mut amplitude = 1.0f64;
@@ -169,7 +194,16 @@ pub fn train(
             let r = eval::report(&eval_cfg, &figs, &figs);
             evals.push((ep, r.mean_return, r.ee_err_median_m));
             eval_out = Some((r.mean_return, r.ee_err_median_m));
-            if best.as_ref().is_none_or(|(_, b, _)| r.mean_return > *b) {
+            let mean_final_err =
+                figs.iter().map(|f| f.ee_err_m).sum::<f64>() / figs.len().max(1) as f64;
+            let score = match cfg.select {
+                Selection::Return => (r.mean_return, 0.0),
+                Selection::FinalError => (-mean_final_err, r.mean_return),
+            };
+            if best
+                .as_ref()
+                .is_none_or(|(_, b, _)| score.partial_cmp(b) == Some(std::cmp::Ordering::Greater))
+            {
                 let w = agent
                     .actor
                     .layers
@@ -179,7 +213,7 @@ pub fn train(
                         [w, b]
                     })
                     .collect();
-                best = Some((ep, r.mean_return, w));
+                best = Some((ep, score, w));
             }
             if let Some(dir) = &cfg.checkpoint_dir {
                 std::fs::create_dir_all(dir).map_err(|e| TrainError::Eval(e.to_string()))?;
@@ -214,7 +248,7 @@ pub fn train(
                 l.w.set(&wt).map_err(DdpgError::from)?;
                 l.b.set(&bt).map_err(DdpgError::from)?;
             }
-            (ep, r)
+            (ep, if cfg.select == Selection::Return { r.0 } else { r.1 })
         }
         None => (cfg.episodes, f64::NAN),
     };
