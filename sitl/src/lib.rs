@@ -13,6 +13,7 @@
 //! * [`fc`] — an emulated flight controller (PX4 / ArduPilot personalities) on MAVLink 2 over UDP,
 //!   flying the plant through the inner loop ([`fc::plant_vehicle::PlantVehicle`]).
 //! * [`servo`] — an emulated Dynamixel XH430 bus speaking Protocol 2.0 on a pseudo-terminal.
+//! * [`computed_torque`] — the coupled computed-torque baseline of Table I (full M, C, G per tick).
 //! * [`coupling`] — the servo bus driving the plant's joints ([`coupling::ServoJoints`]) and
 //!   the plant stepped in wall-clock time for wire-level runs ([`coupling::RealTimePlant`]).
 //! * [`world`] — [`world::SimWorld`]: wire-mode SITL's world (autopilot, Motive, servo bus
@@ -20,6 +21,7 @@
 //! * [`train`] — the DDPG arm-policy environment (eq. 16 reward) and evaluation; the trainer
 //!   itself (candle) with the `train` feature.
 
+pub mod computed_torque;
 pub mod coupling;
 pub mod fast;
 pub mod fc;
