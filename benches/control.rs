@@ -1,5 +1,7 @@
-//! One step of each control law (target: ≤ 1 µs median each). Inputs vary slightly per
-//! iteration so that nothing is constant-folded and the adaptation really integrates.
+//! One step of each control law (target: ≤ 1 µs median each), and one update of the state
+//! estimate from a mocap frame (push + predict to the tick's time, as `Companion::tick` does).
+//! Inputs vary slightly per iteration so that nothing is constant-folded and the adaptation
+//! and the filters really integrate.
 
 use std::hint::black_box;
 
@@ -9,6 +11,8 @@ use osprey::config::PositionConfig;
 use osprey::control::VehicleState;
 use osprey::control::attitude::{AttitudeGains, AttitudeLaw, AttitudeSetpoint};
 use osprey::control::position::{PositionLaw, PositionSetpoint};
+use osprey::estimate::{EstimatorConfig, MocapEstimator, MocapSample};
+use osprey::time::Stamp;
 
 fn position_step(c: &mut Criterion) {
     let mut law = PositionLaw::new(&PositionConfig::default()).expect("default gains");
@@ -54,5 +58,29 @@ fn attitude_step(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, position_step, attitude_step);
+fn estimate_update(c: &mut Criterion) {
+    let mut est = MocapEstimator::new(EstimatorConfig::default()).expect("defaults");
+    let mut k = 0u64;
+    c.bench_function("estimate_update", |b| {
+        b.iter(|| {
+            k += 1;
+            let t = k as f64 / 120.0;
+            // A slow circle with a little wobble: the filter sees motion, no innovation gate.
+            let (s, co) = (0.3 * t).sin_cos();
+            let wobble = (k % 64) as f64 * 1e-5;
+            let sample = MocapSample {
+                stamp: Stamp::from_secs_f64(t - 0.008),
+                pos_w_m: Vector3::new(0.5 * co + wobble, 0.5 * s, 1.0),
+                att_w_flu: UnitQuaternion::from_euler_angles(0.01, -wobble, 0.3 * t),
+            };
+            est.push(black_box(&sample)).expect("in gate");
+            black_box(
+                est.estimate_at(black_box(Stamp::from_secs_f64(t)))
+                    .expect("initialised"),
+            )
+        })
+    });
+}
+
+criterion_group!(benches, position_step, attitude_step, estimate_update);
 criterion_main!(benches);

@@ -1,6 +1,8 @@
 //! Encode + send of one attitude setpoint on a real UDP socket (target ≤ 5 µs median), plus
-//! the encode alone and the signed variant. A thread drains the receiving socket so the
-//! kernel's buffer never fills.
+//! the encode alone (target ≤ 1 µs) and the signed variant. A thread drains the receiving
+//! socket so the kernel's buffer never fills. Decode: one datagram through `FrameParser`
+//! (scan, CRC, optional signature check, message parse) — the SET_ATTITUDE_TARGET as the
+//! autopilot side reads it, and ATTITUDE, the telemetry the companion reads most often.
 
 use std::hint::black_box;
 use std::net::UdpSocket;
@@ -11,8 +13,9 @@ use std::time::Duration;
 use criterion::{Criterion, criterion_group, criterion_main};
 use osprey::config::AutopilotProfile;
 use osprey::frames::EulerZxy;
-use osprey::io::mavlink::frame::{FrameEncoder, MAX_FRAME_LEN};
+use osprey::io::mavlink::frame::{FrameEncoder, FrameParser, MAX_FRAME_LEN, RxSigning};
 use osprey::io::mavlink::setpoint::{self, AttitudeSetpoint};
+use osprey::io::mavlink::signing::{Signer, Verifier};
 use osprey::io::mavlink::{Endpoint, Link, LinkOptions, MavMessage, SigningKey, SigningOptions};
 
 fn sp() -> AttitudeSetpoint {
@@ -47,6 +50,8 @@ fn bench(c: &mut Criterion) {
         })
     });
 
+    decode(c);
+
     for signed in [false, true] {
         let (s, stop, h) = sink();
         let mut o = LinkOptions::new(
@@ -74,6 +79,63 @@ fn bench(c: &mut Criterion) {
         drop(link);
         stop.store(true, Ordering::Relaxed);
         h.join().unwrap();
+    }
+}
+
+fn decode(c: &mut Criterion) {
+    let attitude = MavMessage::ATTITUDE(mavlink::dialects::ardupilotmega::ATTITUDE_DATA {
+        time_boot_ms: 1234,
+        roll: 0.05,
+        pitch: -0.1,
+        yaw: 0.7,
+        rollspeed: 0.01,
+        pitchspeed: -0.02,
+        yawspeed: 0.003,
+    });
+    let setpoint =
+        MavMessage::SET_ATTITUDE_TARGET(setpoint::attitude_target(&sp(), 1, 1, 0).unwrap());
+    let key = SigningKey::from_bytes([9; 32]);
+    for (name, msg, signed) in [
+        ("setpoint_decode", &setpoint, false),
+        ("setpoint_decode_signed", &setpoint, true),
+        ("attitude_decode", &attitude, false),
+    ] {
+        let signer = signed.then(|| Signer::new(key.clone(), 0));
+        let mut enc = FrameEncoder::new(1, 191, signer);
+        let mut buf = [0u8; MAX_FRAME_LEN];
+        // A fresh frame per iteration: signed frames carry a timestamp that must increase
+        // (replay protection), so the frames are encoded ahead, untimed, in batches.
+        let frames: Vec<Vec<u8>> = (0..4096)
+            .map(|_| {
+                let n = enc.encode(msg, &mut buf);
+                buf[..n].to_vec()
+            })
+            .collect();
+        let rx = signed.then(|| RxSigning {
+            verifier: Verifier::new(key.clone()),
+            require: true,
+        });
+        let mut parser = FrameParser::new(rx);
+        let mut i = 0usize;
+        let mut got = 0u64;
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                i = (i + 1) % frames.len();
+                if i == 0 && signed {
+                    // Back to the first frame: a new parser, or the replay check refuses it.
+                    parser = FrameParser::new(Some(RxSigning {
+                        verifier: Verifier::new(key.clone()),
+                        require: true,
+                    }));
+                }
+                parser.push_datagram(black_box(&frames[i]), &mut |_, m| {
+                    got += 1;
+                    black_box(m);
+                })
+            })
+        });
+        assert!(got > 0, "{name}: nothing decoded");
+        assert_eq!(parser.counts().bad_signature, 0, "{name}");
     }
 }
 
