@@ -99,6 +99,18 @@ pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
         report.latency_p(99.0).unwrap_or(f64::NAN),
         report.failsafes
     );
+    print!(
+        "{}",
+        osprey::runtime::timing::latency_report(&report.latency_us)
+    );
+    if let Some(j) = osprey::runtime::timing::jitter(
+        &report.rx_wall_s,
+        &report.latency_us,
+        cfg.mocap.expected_rate_hz,
+        1000.0,
+    ) {
+        print!("{}", osprey::runtime::timing::jitter_report(&j));
+    }
     for e in &report.errors {
         eprintln!("warning: {e}");
     }

@@ -19,6 +19,7 @@ use clap::Args;
 use osprey::config::Config;
 use osprey::control::registry;
 use osprey::scorecard::Scorecard;
+use osprey_sitl::computed_torque;
 use osprey_sitl::fast::{self, FastError, GainSet, RunOptions, Scenario, ScenarioError};
 use osprey_sitl::inner::AttitudePath;
 
@@ -32,7 +33,8 @@ pub struct SitlArgs {
     /// A built-in scenario (paper-lemniscate, paper-minsnap, hover-payload-steps) or a .toml file.
     #[arg(long, default_value = "paper-lemniscate")]
     pub scenario: String,
-    /// The position controller to fly (see `--list`).
+    /// The position controller to fly (see `--list`; fast mode also flies `computed-torque`,
+    /// the coupled full-model baseline of the paper's Table I).
     #[arg(long, default_value = registry::PRIMARY)]
     pub controller: String,
     /// Position-law gains of the adaptive controller: the project's defaults or the paper's.
@@ -73,7 +75,11 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
                 .unwrap_or_default();
             println!("  {name:<22} {desc}");
         }
-        println!("controllers: {}", registry::names().join(", "));
+        println!(
+            "controllers: {} (fast mode also: {})",
+            registry::names().join(", "),
+            computed_torque::NAME
+        );
         return Ok(ExitCode::SUCCESS);
     }
     let base = match &args.config {
@@ -112,6 +118,21 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         .map_err(FastError::from)
         .and_then(|s| {
             let cfg = fast::companion_config(&s, &base, gains)?;
+            if args.controller == computed_torque::NAME {
+                // The coupled baseline of Table I needs the scenario's model and arm
+                // reference, so it is built here rather than from the registry.
+                let ct = computed_torque::for_scenario(&s, &cfg)?;
+                let main = fast::run(&s, &cfg, Box::new(ct), &opts)?;
+                let others = if args.compare {
+                    let (a, mut rest) =
+                        fast::run_compare(&s, &cfg, registry::PRIMARY, true, &opts)?;
+                    rest.insert(0, a);
+                    rest
+                } else {
+                    Vec::new()
+                };
+                return Ok((main, others));
+            }
             fast::run_compare(&s, &cfg, &args.controller, args.compare, &opts)
         });
     let (main, others) = match result {
@@ -211,10 +232,28 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
         }
         Err(e) => return Err(e.into()),
     };
+    // The loop's timing over the whole flight (stderr with --json: stdout is one object).
+    let mut timing = osprey::runtime::timing::latency_report(&f.report.latency_us);
+    if args.realtime {
+        if let Some(j) = osprey::runtime::timing::jitter(
+            &f.report.rx_wall_s,
+            &f.report.latency_us,
+            scenario.mocap.rate_hz,
+            1000.0,
+        ) {
+            timing.push_str(&osprey::runtime::timing::jitter_report(&j));
+        }
+        timing.push_str(&format!(
+            "world: {} of {} frames published more than one period late\n",
+            f.world_late_frames, f.world_frames
+        ));
+    }
     if args.json {
         println!("{}", serde_json::to_string(&f.card)?);
+        eprint!("{timing}");
     } else {
         print!("{}", table(&[&f.card]));
+        print!("{timing}");
         println!(
             "wire: {:.0} s simulated in {:.2} s wall; log {}",
             f.card.sim_s,

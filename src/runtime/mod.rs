@@ -7,3 +7,4 @@ pub mod mission;
 pub mod policy_goals;
 pub mod run;
 pub mod tick;
+pub mod timing;

@@ -107,6 +107,9 @@ pub struct RunReport {
     pub setpoints_tx: u64,
     /// NatNet receipt → SET_ATTITUDE_TARGET sent, µs, one per setpoint.
     pub latency_us: Vec<f64>,
+    /// Wall-clock receipt time of every frame, s since the run started (the loop's jitter:
+    /// [`super::timing::jitter`]).
+    pub rx_wall_s: Vec<f64>,
     /// Receipt → outputs ready, µs, one per tick.
     pub compute_us: Vec<f64>,
     pub failsafes: Vec<String>,
@@ -355,7 +358,13 @@ fn control_loop(
             }
         }
         let received = natnet.recv_frame(watchdog)?;
-        let wall_rx = Instant::now();
+        // The latency starts when the datagram was read (before its decode).
+        let wall_rx = received.as_ref().map_or_else(Instant::now, |r| r.rx_wall);
+        if received.is_some() {
+            report
+                .rx_wall_s
+                .push(wall_rx.saturating_duration_since(wall).as_secs_f64());
+        }
         let now = clock.now();
         let mut sample = None;
         let mut target = None;

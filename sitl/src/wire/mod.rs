@@ -107,6 +107,8 @@ pub struct WireFlight {
     pub truth: Vec<TruthRow>,
     pub world_timeouts: u64,
     pub world_frames: u64,
+    /// Realtime: frames the world published more than one period late.
+    pub world_late_frames: u64,
 }
 
 /// The scenario as a mission starting at `start` (the vehicle on the ground).
@@ -311,6 +313,7 @@ pub fn run(
         report,
         truth,
         world_timeouts: stats.timeouts,
+        world_late_frames: stats.late_frames,
         world_frames: stats.frames,
     })
 }

@@ -97,6 +97,9 @@ pub struct Received {
     pub frame: FrameOfData,
     /// Local clock when the datagram was read.
     pub rx: Stamp,
+    /// The same instant on the wall (monotonic) clock: the start of the mocap → setpoint
+    /// latency whatever clock the run uses (a simulated clock does not move within a tick).
+    pub rx_wall: Instant,
     /// Camera mid-exposure on the local clock: `rx − system latency`; `None` without the
     /// server's clock frequency.
     pub capture: Option<Stamp>,
@@ -304,6 +307,7 @@ impl NatNetClient {
     /// Decode and account for one datagram held in `self.buf[..n]`.
     fn handle(&mut self, n: usize, src: SocketAddr) -> Option<Received> {
         let rx = self.clock.now();
+        let rx_wall = Instant::now();
         if !self.is_server(src) {
             self.counters.foreign_source += 1;
             return None;
@@ -312,7 +316,7 @@ impl NatNetClient {
         let decoded = self.decode(buf.get(..n).unwrap_or(&[]));
         self.buf = buf;
         match decoded {
-            Ok(Some(frame)) => self.accept_frame(frame, rx, src),
+            Ok(Some(frame)) => self.accept_frame(frame, rx, rx_wall, src),
             Ok(None) => {
                 self.counters.other_messages += 1;
                 None
@@ -346,7 +350,13 @@ impl NatNetClient {
         }
     }
 
-    fn accept_frame(&mut self, frame: FrameOfData, rx: Stamp, src: SocketAddr) -> Option<Received> {
+    fn accept_frame(
+        &mut self,
+        frame: FrameOfData,
+        rx: Stamp,
+        rx_wall: Instant,
+        src: SocketAddr,
+    ) -> Option<Received> {
         let n = i64::from(frame.frame_number);
         if let Some(prev) = self.last_frame_number.map(i64::from) {
             if n <= prev && prev - n < RESTART_GAP {
@@ -376,6 +386,7 @@ impl NatNetClient {
         Some(Received {
             frame,
             rx,
+            rx_wall,
             capture,
             timing,
             source: src,
