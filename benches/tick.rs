@@ -76,6 +76,9 @@ struct FullTick {
     enc: FrameEncoder,
     buf: [u8; MAX_FRAME_LEN],
     k: u64,
+    /// Ticks on which the policy acted / failed (the shield held the pose).
+    acted: u64,
+    failed: u64,
 }
 
 impl FullTick {
@@ -90,10 +93,14 @@ impl FullTick {
             enc: FrameEncoder::new(1, 191, None),
             buf: [0u8; MAX_FRAME_LEN],
             k: 0,
+            acted: 0,
+            failed: 0,
         }
     }
 
-    /// One tick; returns the encoded frame's length (0 if no setpoint).
+    /// One tick; returns the encoded frame's length (0 if no setpoint). Not inlined, so
+    /// callgrind can count its instructions per call (`--toggle-collect=*FullTick*tick*`).
+    #[inline(never)]
     fn tick(&mut self) -> usize {
         self.k += 1;
         let (now, mut inputs) = inputs(self.k);
@@ -107,6 +114,10 @@ impl FullTick {
             // A reach target 25 cm ahead of and below the body origin.
             let step = self.policy.track(now, &Vector3::new(0.25, 0.0, -0.2), &arm);
             if let Some(run) = &step.policy {
+                match run.fallback {
+                    None => self.acted += 1,
+                    Some(_) => self.failed += 1,
+                }
                 inputs.policy = Some(run.outcome);
                 inputs.policy_obs = run.obs;
             }
@@ -147,6 +158,10 @@ fn criterion_runs(c: &mut Criterion, cfg: &Config) {
     let mut full = FullTick::new(cfg);
     c.bench_function("full_control_tick", |b| b.iter(|| black_box(full.tick())));
     assert!(full.tick() > 0, "the full tick sends a setpoint");
+    println!(
+        "full_control_tick (criterion): policy acted {} times, shield held {}",
+        full.acted, full.failed
+    );
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -182,6 +197,10 @@ fn main() {
         sent += usize::from(len > 0);
     }
     us.sort_by(f64::total_cmp);
+    println!(
+        "full_control_tick (histogram): policy acted {} times, shield held {}",
+        full.acted, full.failed
+    );
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!(
         "full_control_tick histogram: {n} ticks timed one by one ({sent} setpoints encoded), load {}",

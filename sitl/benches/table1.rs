@@ -65,6 +65,9 @@ impl Decoupled {
         }
     }
 
+    // Not inlined: callgrind counts instructions per call of these two functions
+    // (`--toggle-collect`), a load-independent measure on a shared machine.
+    #[inline(never)]
     fn tick(&mut self, k: u32, sp: &PositionSetpoint) -> f64 {
         let s = state(k);
         let p = self.pos.update(&s, sp, DT_S).expect("position law");
@@ -91,6 +94,7 @@ fn coupled() -> ComputedTorque {
     .expect("computed torque")
 }
 
+#[inline(never)]
 fn ct_tick(ct: &mut ComputedTorque, k: u32, sp: &PositionSetpoint) -> f64 {
     let out = ct.update(&state(k), sp, DT_S).expect("computed torque");
     out.thrust_n + ct.last_torques().map_or(0.0, |(t, _)| t.x)
