@@ -152,3 +152,25 @@ fn the_human_table_lists_every_key() {
         );
     }
 }
+
+#[test]
+fn given_computed_torque_when_flown_from_the_cli_then_the_coupled_baseline_flies_the_paper_scenario()
+ {
+    // Given the coupled full-model baseline of Table I, listed by --list
+    let o = osprey(&["sitl", "--list"]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("computed-torque"));
+    // When it flies the paper's 70 s scenario (payload pick at 35 s, drop at 45 s)
+    let v = scorecard(&[
+        "--scenario",
+        "paper-lemniscate",
+        "--controller",
+        "computed-torque",
+    ]);
+    // Then it flies it without failsafe, within a few cm (measured in release: 24 mm RMS,
+    // 76 mm max — the payload it was not told about costs it against the adaptive law)
+    assert_eq!(v["controller"], "computed-torque");
+    assert_eq!(v["crashed"], false);
+    assert_eq!(v["failsafes"].as_array().map(Vec::len), Some(0), "{v}");
+    assert!(num(&v, "pos_rms_m") < 0.05, "{v}");
+    assert!(num(&v, "pos_max_m") < 0.15, "{v}");
+}
