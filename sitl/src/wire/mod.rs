@@ -123,6 +123,8 @@ pub struct WireFlight {
     pub frames_sent: u64,
     /// The emulated autopilot's own failsafes (e.g. its setpoint-loss LAND), by reason.
     pub autopilot_failsafes: Vec<String>,
+    /// Realtime: frames the world published more than one period late.
+    pub world_late_frames: u64,
 }
 
 /// The scenario as a mission starting at `start` (the vehicle on the ground).
@@ -352,6 +354,7 @@ pub fn run(
         report,
         truth,
         world_timeouts: stats.timeouts,
+        world_late_frames: stats.late_frames,
         world_frames: stats.frames,
         frames_sent,
         autopilot_failsafes,
