@@ -1,5 +1,5 @@
-//! The scorecard: one summary per flight (SITL or real), printed by `osprey sitl` (and later
-//! `osprey review`), and as one JSON object with `--json`. SI units; every key carries its
+//! The scorecard: one summary per flight (SITL or real), printed by `osprey sitl` and
+//! `osprey review`, and as one JSON object with `--json`. SI units; every key carries its
 //! unit as a suffix (DESIGN.md, "The scorecard").
 //!
 //! # Definitions
@@ -46,10 +46,13 @@
 
 use std::collections::BTreeMap;
 
-use serde::Serialize;
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::frames::EulerZxy;
 
 /// Which world the flight happened in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     Fast,
@@ -58,7 +61,7 @@ pub enum Mode {
 }
 
 /// One flight's summary; see the module docs for every key's definition.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Scorecard {
     pub scenario: String,
     pub controller: String,
@@ -88,7 +91,7 @@ pub struct Scorecard {
     pub failsafes: Vec<String>,
     pub crashed: bool,
     /// With `--compare`: the same keys for every baseline flown on the same scenario and seed.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub baselines: Option<BTreeMap<String, Scorecard>>,
 }
 
@@ -145,6 +148,172 @@ pub fn rms(xs: &[f64]) -> f64 {
         0.0
     } else {
         (xs.iter().map(|x| x * x).sum::<f64>() / xs.len() as f64).sqrt()
+    }
+}
+
+/// The `p`-th percentile (nearest rank on `(n − 1) p / 100`) of `v`; `None` if empty. The
+/// one definition behind every latency figure (`RunReport`, the wire scorecard, `review`).
+pub fn percentile(v: &[f64], p: f64) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    let i = ((p / 100.0) * (s.len() - 1) as f64).round() as usize;
+    s.get(i.min(s.len() - 1)).copied()
+}
+
+/// What a flight was (names and the score window), for [`score_flight`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlightSetup {
+    pub scenario: String,
+    pub controller: String,
+    pub gains: String,
+    pub attitude: String,
+    pub mode: Mode,
+    pub seed: u64,
+    /// Start of the score window, s after the take-off began.
+    pub score_from_s: f64,
+    /// End of the score window, s after the take-off began.
+    pub duration_s: f64,
+    pub pickdrop_window_s: f64,
+}
+
+/// The run's counters, for [`score_flight`].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FlightCounts {
+    /// When the take-off began, flight clock, s.
+    pub flying_from_s: Option<f64>,
+    /// Mocap time of validity → setpoint on the wire, µs, one per setpoint.
+    pub latency_us: Vec<f64>,
+    pub frames_rx: u64,
+    pub frames_dropped: u64,
+    pub setpoints_tx: u64,
+    pub failsafes: Vec<String>,
+    pub wall_s: f64,
+}
+
+/// One companion tick as the scorecard sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoreTick {
+    /// Flight clock, s.
+    pub t_s: f64,
+    /// The mission was in its flying phase (take-off and legs).
+    pub flying: bool,
+    pub ref_pos_w_m: Vector3<f64>,
+    /// The attitude setpoint sent this tick, body FLU → world.
+    pub att_sp_w_flu: Option<UnitQuaternion<f64>>,
+    pub mass_est_kg: Option<f64>,
+    /// Where the arm reference puts the end effector, body frame (from the vehicle's
+    /// reference position), m.
+    pub ee_ref_b_m: Option<Vector3<f64>>,
+}
+
+/// The truth at one mocap frame (the plant in SITL).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthSample {
+    pub t_s: f64,
+    pub pos_w_m: Vector3<f64>,
+    pub att_w_flu: UnitQuaternion<f64>,
+    pub end_effector_w_m: Vector3<f64>,
+    pub total_mass_kg: f64,
+    pub crashed: bool,
+}
+
+/// The scorecard of one flight from its ticks and the truth at each frame (module docs):
+/// each tick is joined to the truth sample at the same time (±1 µs). `osprey sitl` (wire)
+/// and `osprey review` both call this, so a review of a SITL log reproduces its scorecard.
+pub fn score_flight(
+    setup: &FlightSetup,
+    counts: &FlightCounts,
+    ticks: &[ScoreTick],
+    truth: &[TruthSample],
+) -> Scorecard {
+    let t0 = counts.flying_from_s.unwrap_or(0.0);
+    let from = t0 + setup.score_from_s;
+    let to = t0 + setup.duration_s;
+    let mut pos = Vec::new();
+    let mut pos_t = Vec::new();
+    let (mut att, mut pitch, mut ee) = (Vec::new(), Vec::new(), Vec::new());
+    let mut masses = Vec::new();
+    let mut j = 0;
+    for row in ticks {
+        while j + 1 < truth.len() && truth[j].t_s < row.t_s - 1e-9 {
+            j += 1;
+        }
+        let Some(tr) = truth.get(j) else { break };
+        if (tr.t_s - row.t_s).abs() > 1e-6 || !row.flying || row.t_s < t0 || row.t_s > to {
+            continue;
+        }
+        let r = row.ref_pos_w_m;
+        if row.t_s >= from {
+            pos.push((tr.pos_w_m - r).norm());
+            pos_t.push(row.t_s - t0);
+            if let Some(q) = &row.att_sp_w_flu {
+                att.push(q.angle_to(&tr.att_w_flu));
+                pitch.push(crate::control::attitude::wrap_pi(
+                    EulerZxy::from_quaternion(&tr.att_w_flu).pitch_rad
+                        - EulerZxy::from_quaternion(q).pitch_rad,
+                ));
+            }
+            if let Some(b) = row.ee_ref_b_m {
+                ee.push((tr.end_effector_w_m - (r + b)).norm());
+            }
+        }
+        if let Some(m) = row.mass_est_kg {
+            masses.push((row.t_s - t0, m, tr.total_mass_kg));
+        }
+    }
+    let mut events = Vec::new();
+    let mut last_mass = truth.first().map_or(0.0, |t| t.total_mass_kg);
+    for w in truth.windows(2) {
+        if (w[1].total_mass_kg - w[0].total_mass_kg).abs() > 1e-6 {
+            events.push(MassEvent {
+                t_s: w[1].t_s - t0,
+                mass_before_kg: last_mass,
+                mass_after_kg: w[1].total_mass_kg,
+            });
+        }
+        last_mass = w[1].total_mass_kg;
+    }
+    let (settle, step_settle) = if masses.is_empty() {
+        (None, None)
+    } else {
+        settle_times(&masses, &events)
+    };
+    let w = setup.pickdrop_window_s;
+    let pickdrop: Vec<f64> = pos
+        .iter()
+        .zip(&pos_t)
+        .filter(|(_, t)| events.iter().any(|e| **t >= e.t_s && **t < e.t_s + w))
+        .map(|(p, _)| *p)
+        .collect();
+    Scorecard {
+        scenario: setup.scenario.clone(),
+        controller: setup.controller.clone(),
+        gains: setup.gains.clone(),
+        attitude: setup.attitude.clone(),
+        mode: setup.mode,
+        seed: setup.seed,
+        sim_s: truth.last().map_or(0.0, |t| t.t_s),
+        wall_s: counts.wall_s,
+        pos_rms_m: rms(&pos),
+        pos_max_m: pos.iter().copied().fold(0.0, f64::max),
+        pos_rms_pickdrop_m: (!events.is_empty()).then(|| rms(&pickdrop)),
+        att_rms_rad: rms(&att),
+        pitch_arm_rms_rad: rms(&pitch),
+        ee_rms_m: rms(&ee),
+        mass_final_rel_err: masses.last().map(|(_, m, mt)| (m - mt).abs() / mt),
+        mass_settle_s: settle,
+        mass_step_settle_s: step_settle,
+        latency_p50_us: percentile(&counts.latency_us, 50.0),
+        latency_p99_us: percentile(&counts.latency_us, 99.0),
+        frames_rx: counts.frames_rx,
+        frames_dropped: counts.frames_dropped,
+        setpoints_tx: counts.setpoints_tx,
+        failsafes: counts.failsafes.clone(),
+        crashed: truth.iter().any(|t| t.crashed),
+        baselines: None,
     }
 }
 

@@ -26,6 +26,7 @@ use super::channels::{
     self, AdaptiveMsg, ArmJointsMsg, AutopilotMsg, CHANNELS, LogMsg, PolicyMsg, PoseInFrame,
     ReferenceMsg, SetpointMsg, StateEstimateMsg, TimingMsg, TrackingErrorsMsg,
 };
+use super::sitl::{self, SitlTickMsg, SitlTruthMsg};
 use super::writer::{META_END, META_OPEN};
 
 /// Why a file could not be read as a flight log at all.
@@ -105,6 +106,10 @@ pub struct FlightLogData {
     pub policy: Vec<Stamped<PolicyMsg>>,
     pub timing: Vec<Stamped<TimingMsg>>,
     pub events: Vec<Stamped<LogMsg>>,
+    /// The simulator's side of a SITL log (`log::sitl`): empty / `None` otherwise.
+    pub sitl_ticks: Vec<Stamped<SitlTickMsg>>,
+    pub sitl_truth: Vec<Stamped<SitlTruthMsg>>,
+    pub sitl: Option<BTreeMap<String, String>>,
     /// Messages per topic, Osprey's and any other.
     pub counts: BTreeMap<String, u64>,
     /// Messages on known topics whose JSON did not decode (per topic).
@@ -226,11 +231,22 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<FlightLogData, ReadError>
                 };
                 *d.counts.entry(topic.clone()).or_default() += 1;
                 d.last_log_time_ns = Some(d.last_log_time_ns.unwrap_or(0).max(header.log_time));
+                let mut bad = 0;
+                let t = header.log_time;
+                if topic == sitl::TOPIC_TICK || topic == sitl::TOPIC_TRUTH {
+                    if topic == sitl::TOPIC_TICK {
+                        push(&mut d.sitl_ticks, &mut bad, t, &data);
+                    } else {
+                        push(&mut d.sitl_truth, &mut bad, t, &data);
+                    }
+                    if bad > 0 {
+                        *d.undecodable.entry(topic.clone()).or_default() += bad;
+                    }
+                    continue;
+                }
                 let Some(idx) = CHANNELS.iter().position(|c| c.topic == topic) else {
                     continue;
                 };
-                let mut bad = 0;
-                let t = header.log_time;
                 match idx {
                     channels::MOCAP_VEHICLE => push(&mut d.mocap_vehicle, &mut bad, t, &data),
                     channels::MOCAP_TARGET => push(&mut d.mocap_target, &mut bad, t, &data),
@@ -252,6 +268,7 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<FlightLogData, ReadError>
             }
             Record::Metadata(m) if m.name == META_OPEN => d.meta = m.metadata,
             Record::Metadata(m) if m.name == META_END => d.end = Some(m.metadata),
+            Record::Metadata(m) if m.name == sitl::META_SITL => d.sitl = Some(m.metadata),
             Record::Footer(_) => footer = true,
             _ => {}
         }

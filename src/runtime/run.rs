@@ -183,13 +183,7 @@ fn mode_name(profile: crate::config::AutopilotProfile, m: FlightMode) -> &'stati
 }
 
 fn percentile(v: &[f64], p: f64) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(|a, b| a.total_cmp(b));
-    let i = ((p / 100.0) * (s.len() - 1) as f64).round() as usize;
-    s.get(i.min(s.len() - 1)).copied()
+    crate::scorecard::percentile(v, p)
 }
 
 impl RunReport {

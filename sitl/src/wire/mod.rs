@@ -28,16 +28,16 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
 use osprey::config::{AutopilotProfile, Config};
+use osprey::log::sitl as sitl_log;
 use osprey::runtime::mission::{
     ArmTask, LegSpec, MissionFile, PreflightSpec, TakeoffSpec, TaskKind,
 };
 use osprey::runtime::run::{RunError, RunOptions, RunReport, fly};
-use osprey::scorecard::{self, MassEvent, Mode, Scorecard};
+use osprey::scorecard::{self, FlightCounts, FlightSetup, Mode, ScoreTick, Scorecard, TruthSample};
 use osprey::time::{SimClock, Stamp};
 
 use crate::fast::scenario::FigureSpec;
 use crate::fast::{GainSet, Scenario, companion_config};
-use crate::plant::euler_zxy;
 use crate::world::{Pacing, SimWorld, WorldConfig, WorldError};
 
 #[derive(Debug, thiserror::Error)]
@@ -298,14 +298,27 @@ pub fn run(
         })
         .collect();
     drop(world);
-    let card = score(
-        scenario,
-        opts,
-        &report,
-        &truth,
-        &ee_b,
-        wall.elapsed().as_secs_f64(),
-    );
+    let setup = score_setup(scenario, opts);
+    let counts = score_counts(&report, wall.elapsed().as_secs_f64());
+    let (ticks, truth_samples) = score_inputs(&report, &truth, &ee_b);
+    let card = scorecard::score_flight(&setup, &counts, &ticks, &truth_samples);
+    // The simulator's side of the flight (truth, setup, scorecard) goes into the log, so
+    // `osprey review` recomputes this scorecard from the file alone.
+    let mut report = report;
+    if let Err(e) = sitl_log::append(
+        &report.log_path,
+        &sitl_log::SitlRecord {
+            setup: &setup,
+            counts: &counts,
+            ticks: &ticks,
+            truth: &truth_samples,
+            card: &card,
+        },
+    ) {
+        report.errors.push(format!(
+            "flight log: the simulator's truth was not added: {e}"
+        ));
+    }
     Ok(WireFlight {
         card,
         report,
@@ -344,109 +357,70 @@ fn wait_tick(
     }
 }
 
-fn score(
-    scenario: &Scenario,
-    opts: &WireOptions,
+/// The scorecard's view of the flight: the companion's ticks (with the arm's desired end
+/// effector in the body frame) and the truth at every frame.
+pub fn score_inputs(
     report: &RunReport,
     truth: &[TruthRow],
     ee_b: &[Vector3<f64>],
-    wall_s: f64,
-) -> Scorecard {
-    let t0 = report.flying_from_s.unwrap_or(0.0);
-    let from = t0 + scenario.score_from_s();
-    let to = t0 + scenario.duration_s;
-    // Join the companion's ticks to the truth at the same simulated time.
-    let mut pos = Vec::new();
-    let mut pos_t = Vec::new();
-    let (mut att, mut pitch, mut ee) = (Vec::new(), Vec::new(), Vec::new());
-    let mut masses = Vec::new();
-    let mut j = 0;
-    for (i, row) in report.trace.iter().enumerate() {
-        while j + 1 < truth.len() && truth[j].t_s < row.t_s - 1e-9 {
-            j += 1;
-        }
-        let Some(tr) = truth.get(j) else { break };
-        if (tr.t_s - row.t_s).abs() > 1e-6 || !row.flying || row.t_s < t0 || row.t_s > to {
-            continue;
-        }
-        let r = Vector3::from(row.ref_pos_w_m);
-        if row.t_s >= from {
-            pos.push((tr.pos_w_m - r).norm());
-            pos_t.push(row.t_s - t0);
-            if let Some(q) = &row.att_sp_w_flu {
-                att.push(q.angle_to(&tr.att_w_flu));
-                pitch.push(osprey::control::attitude::wrap_pi(
-                    euler_zxy(&tr.att_w_flu).pitch_rad - euler_zxy(q).pitch_rad,
-                ));
-            }
-            if let Some(b) = ee_b.get(i) {
-                ee.push((tr.end_effector_w_m - (r + b)).norm());
-            }
-        }
-        if let Some(m) = row.mass_est_kg {
-            masses.push((row.t_s - t0, m, tr.total_mass_kg));
-        }
-    }
-    let events: Vec<MassEvent> = {
-        let mut ev = Vec::new();
-        let mut last_mass = truth.first().map_or(0.0, |t| t.total_mass_kg);
-        for w in truth.windows(2) {
-            if (w[1].total_mass_kg - w[0].total_mass_kg).abs() > 1e-6 {
-                ev.push(MassEvent {
-                    t_s: w[1].t_s - t0,
-                    mass_before_kg: last_mass,
-                    mass_after_kg: w[1].total_mass_kg,
-                });
-            }
-            last_mass = w[1].total_mass_kg;
-        }
-        ev
-    };
-    let (settle, step_settle) = if masses.is_empty() {
-        (None, None)
-    } else {
-        scorecard::settle_times(&masses, &events)
-    };
-    let w = scenario.score.pickdrop_window_s;
-    let pickdrop: Vec<f64> = pos
+) -> (Vec<ScoreTick>, Vec<TruthSample>) {
+    let ticks = report
+        .trace
         .iter()
-        .zip(&pos_t)
-        .filter(|(_, t)| events.iter().any(|e| **t >= e.t_s && **t < e.t_s + w))
-        .map(|(p, _)| *p)
+        .enumerate()
+        .map(|(i, r)| ScoreTick {
+            t_s: r.t_s,
+            flying: r.flying,
+            ref_pos_w_m: Vector3::from(r.ref_pos_w_m),
+            att_sp_w_flu: r.att_sp_w_flu,
+            mass_est_kg: r.mass_est_kg,
+            ee_ref_b_m: ee_b.get(i).copied(),
+        })
         .collect();
-    let final_rel = masses.last().map(|(_, m, mt)| (m - mt).abs() / mt);
-    let crashed = truth.iter().any(|t| t.crashed);
+    let truth = truth
+        .iter()
+        .map(|t| TruthSample {
+            t_s: t.t_s,
+            pos_w_m: t.pos_w_m,
+            att_w_flu: t.att_w_flu,
+            end_effector_w_m: t.end_effector_w_m,
+            total_mass_kg: t.total_mass_kg,
+            crashed: t.crashed,
+        })
+        .collect();
+    (ticks, truth)
+}
+
+/// What the scorecard needs to know about the flight beyond its samples.
+pub fn score_setup(scenario: &Scenario, opts: &WireOptions) -> FlightSetup {
     let name = opts.controller.clone();
     let gains = if name == osprey::control::registry::PRIMARY {
         opts.gains.name().to_string()
     } else {
         name.clone()
     };
-    Scorecard {
+    FlightSetup {
         scenario: scenario.name.clone(),
         controller: name,
         gains,
         attitude: scenario.autopilot.attitude.name().to_string(),
         mode: Mode::Wire,
         seed: opts.seed.unwrap_or(scenario.seed),
-        sim_s: truth.last().map_or(0.0, |t| t.t_s),
-        wall_s,
-        pos_rms_m: scorecard::rms(&pos),
-        pos_max_m: pos.iter().copied().fold(0.0, f64::max),
-        pos_rms_pickdrop_m: (!events.is_empty()).then(|| scorecard::rms(&pickdrop)),
-        att_rms_rad: scorecard::rms(&att),
-        pitch_arm_rms_rad: scorecard::rms(&pitch),
-        ee_rms_m: scorecard::rms(&ee),
-        mass_final_rel_err: final_rel,
-        mass_settle_s: settle,
-        mass_step_settle_s: step_settle,
-        latency_p50_us: report.latency_p(50.0),
-        latency_p99_us: report.latency_p(99.0),
+        score_from_s: scenario.score_from_s(),
+        duration_s: scenario.duration_s,
+        pickdrop_window_s: scenario.score.pickdrop_window_s,
+    }
+}
+
+/// The run's counters for the scorecard.
+pub fn score_counts(report: &RunReport, wall_s: f64) -> FlightCounts {
+    FlightCounts {
+        flying_from_s: report.flying_from_s,
+        latency_us: report.latency_us.clone(),
         frames_rx: report.frames_rx,
         frames_dropped: report.frames_dropped,
         setpoints_tx: report.setpoints_tx,
         failsafes: report.failsafes.clone(),
-        crashed,
-        baselines: None,
+        wall_s,
     }
 }
