@@ -15,6 +15,7 @@ pub mod estimate;
 pub mod frames;
 pub mod io;
 pub mod log;
+pub mod review;
 pub mod runtime;
 pub mod scorecard;
 pub mod time;

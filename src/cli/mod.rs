@@ -12,6 +12,7 @@ pub mod check;
 pub mod config;
 pub mod fly;
 pub mod mocap;
+pub mod review;
 mod signals;
 pub mod sitl;
 pub mod train;
@@ -40,6 +41,8 @@ pub enum Command {
     Fly(fly::FlyArgs),
     /// Preflight checks against the real devices, without arming.
     Check(check::CheckArgs),
+    /// Review a flight log: scorecard, HTML report with the paper's figures, PNGs.
+    Review(review::ReviewArgs),
     /// Train the DDPG arm policy (`--features train`), or evaluate a model (`--eval`).
     Train(train::TrainArgs),
 }
@@ -52,6 +55,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Sitl(args) => sitl::run(args),
         Command::Fly(args) => fly::run(args),
         Command::Check(args) => check::run(args),
+        Command::Review(args) => review::run(args),
         Command::Train(args) => train::run(args),
     }
 }

@@ -1,0 +1,137 @@
+//! `osprey review FLIGHT.mcap [--json] [--png] [--out DIR]`: the flight's scorecard and a
+//! self-contained HTML report (`osprey::review`), written next to the log unless `--out`
+//! says where; `--png` adds one PNG per figure (headless Chromium, `review::browser`);
+//! `--json` prints only the scorecard, as one JSON object.
+//!
+//! A file that is not an Osprey log is refused with the reader's typed error (exit 1). A
+//! truncated or unclosed log is reviewed as far as it reads, with a warning on stderr and a
+//! banner in the report.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Args;
+use osprey::log::reader::{self, Completeness};
+use osprey::review::{self, CardOrigin, browser};
+
+use super::EXIT_RUNTIME;
+
+#[derive(Debug, Args)]
+pub struct ReviewArgs {
+    /// The flight log (`osprey sitl` or `osprey fly`).
+    pub log: PathBuf,
+    /// Print the scorecard as one JSON object, and nothing else.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write every figure as a PNG (needs Chromium).
+    #[arg(long)]
+    pub png: bool,
+    /// Where the report goes (default: beside the log).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+pub fn run(args: ReviewArgs) -> anyhow::Result<ExitCode> {
+    let started = Instant::now();
+    let data = match reader::read_file(&args.log) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_RUNTIME));
+        }
+    };
+    if !matches!(data.completeness(), Completeness::Complete) {
+        eprintln!("warning: {}", data.describe());
+    }
+    let card = review::scorecard(&data);
+    if let Ok(c) = &card {
+        if let CardOrigin::Sitl { disagreements, .. } = &c.origin {
+            for d in disagreements {
+                eprintln!("warning: recomputed scorecard differs from the stored one: {d}");
+            }
+        }
+    }
+    if args.json {
+        return match &card {
+            Ok(c) => {
+                println!("{}", serde_json::to_string(&c.to_json())?);
+                let agrees = match &c.origin {
+                    CardOrigin::Sitl { disagreements, .. } => disagreements.is_empty(),
+                    CardOrigin::FromLog { .. } => true,
+                };
+                Ok(if agrees {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(EXIT_RUNTIME)
+                })
+            }
+            Err(e) => {
+                eprintln!("error: {}: {e}", args.log.display());
+                Ok(ExitCode::from(EXIT_RUNTIME))
+            }
+        };
+    }
+
+    let dir = match &args.out {
+        Some(d) => d.clone(),
+        None => args
+            .log
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from(".")),
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let stem = args
+        .log
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_else(|| "flight".into());
+    let name = args
+        .log
+        .file_name()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let html = review::report_html(&data, &card, &name);
+    let html_path = dir.join(format!("{stem}.html"));
+    std::fs::write(&html_path, &html)
+        .with_context(|| format!("writing {}", html_path.display()))?;
+    match &card {
+        Ok(c) => {
+            for (k, v) in c.rows() {
+                println!("{k:<20} {v:>16}");
+            }
+        }
+        Err(e) => eprintln!("warning: no scorecard: {e}"),
+    }
+    println!(
+        "report: {} ({} kB, built in {:.2} s)",
+        html_path.display(),
+        html.len().div_ceil(1024),
+        started.elapsed().as_secs_f64()
+    );
+    if args.png {
+        let chromium = browser::Chromium::find()?;
+        let figs = review::figure_svgs(&data);
+        let tmp = std::env::temp_dir().join(format!("osprey-review-{}", std::process::id()));
+        std::fs::create_dir_all(&tmp)?;
+        let mut written = 0;
+        for (id, svg) in &figs {
+            let (w, h) = browser::svg_size(svg).unwrap_or((760, 230));
+            let page = tmp.join(format!("{id}.html"));
+            std::fs::write(&page, browser::svg_page(svg))?;
+            let png = dir.join(format!("{stem}-{id}.png"));
+            chromium
+                .screenshot(&page, &png, w, h)
+                .with_context(|| format!("rendering {id}"))?;
+            written += 1;
+        }
+        let _ = std::fs::remove_dir_all(&tmp);
+        println!(
+            "png: {written} figures as {}/{stem}-<figure>.png",
+            dir.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,996 @@
+//! `osprey review`: a flight log in, its scorecard and a self-contained HTML report out.
+//! Pure: [`scorecard`] and [`report_html`] take what `log::reader` read and return values;
+//! files, the browser and the command line are `cli/review.rs`'s.
+//!
+//! **The scorecard.** A wire-SITL log carries the simulator's side (`log::sitl`): the
+//! plant's truth per frame, the scorecard's view of every tick and the run's counters. The
+//! scorecard is recomputed from those with `scorecard::score_flight` — the function
+//! `osprey sitl` itself called — using the latency samples from the companion's own
+//! `/timing` channel, then checked key by key against the scorecard `osprey sitl` stored
+//! (any disagreement is reported, never hidden). A log without that side (`osprey fly`, or
+//! a SITL log truncated before it) gets the keys that the companion's channels determine,
+//! with the mocap pose as the truth (the scorecard's definition for a real flight); the
+//! rest are `null` and listed under `not_recorded`.
+//!
+//! **The report** draws the paper's figures for the flight: the 3-D track against the
+//! reference (Figs. 5, 13), positions and errors e1 (6, 14; eq. 20), z-x-y Euler angles
+//! against the attitude setpoint and their errors e3, e5, e7 (7, 16; eqs. 21–22), arm joints
+//! and end-effector error (8, 15), the mass estimate m̂ of eq. (27) with its projection
+//! bounds and the robust term ω̂ / δω of eq. (30) (9, 16, 20), loop-timing and latency
+//! histograms and an event timeline; then the scorecard, the effective config, the model
+//! hash and the git revision. What the log does not hold is said so, by name.
+
+pub mod browser;
+pub mod svg;
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write;
+
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serde_json::Value;
+
+use crate::log::channels::Quat;
+use crate::log::reader::{Completeness, FlightLogData};
+use crate::log::sitl::{self, SitlMetaError};
+use crate::scorecard::{
+    FlightCounts, FlightSetup, Mode, ScoreTick, Scorecard, TruthSample, score_flight,
+};
+use svg::{BLACK, BLUE, Chart, GREEN, GREY, HLine, ORANGE, PURPLE, RED, Series, Series3, esc};
+
+/// Where the scorecard came from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CardOrigin {
+    /// Recomputed from the simulator's records; `stored` is what `osprey sitl` printed (if
+    /// the log has it) and `disagreements` the keys where the two differ.
+    Sitl {
+        stored: Option<Box<Scorecard>>,
+        disagreements: Vec<String>,
+    },
+    /// From the companion's channels alone; these keys are not recorded in the log.
+    FromLog { not_recorded: Vec<&'static str> },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReviewCard {
+    pub card: Scorecard,
+    pub origin: CardOrigin,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReviewError {
+    #[error("{0}")]
+    SitlMeta(#[from] SitlMetaError),
+    #[error("the log holds no control tick: no scorecard")]
+    NoTicks,
+}
+
+/// Keys a log without the simulator's side cannot determine.
+const NOT_IN_COMPANION_LOG: &[&str] = &[
+    "controller",
+    "gains",
+    "attitude",
+    "seed",
+    "wall_s",
+    "pos_rms_pickdrop_m",
+    "ee_rms_m",
+    "mass_final_rel_err",
+    "mass_settle_s",
+    "mass_step_settle_s",
+    "frames_rx",
+    "frames_dropped",
+    "failsafes",
+    "crashed",
+];
+
+impl ReviewCard {
+    /// The scorecard as JSON: for a SITL log exactly the object `osprey sitl --json`
+    /// printed; otherwise unknown keys are `null` and named under `not_recorded`.
+    pub fn to_json(&self) -> Value {
+        let mut v = serde_json::to_value(&self.card).unwrap_or(Value::Null);
+        if let (CardOrigin::FromLog { not_recorded }, Value::Object(m)) = (&self.origin, &mut v) {
+            for k in not_recorded {
+                m.insert((*k).to_string(), Value::Null);
+            }
+            m.insert(
+                "not_recorded".into(),
+                Value::from(
+                    not_recorded
+                        .iter()
+                        .map(|k| Value::from(*k))
+                        .collect::<Vec<_>>(),
+                ),
+            );
+        }
+        v
+    }
+
+    /// Rows for the report's table (`not recorded in this log` where the log lacks a key).
+    pub fn rows(&self) -> Vec<(&'static str, String)> {
+        let missing: &[&str] = match &self.origin {
+            CardOrigin::FromLog { not_recorded } => not_recorded,
+            CardOrigin::Sitl { .. } => &[],
+        };
+        self.card
+            .rows()
+            .into_iter()
+            .map(|(k, v)| {
+                if missing.contains(&k) {
+                    (k, "not recorded in this log".to_string())
+                } else {
+                    (k, v)
+                }
+            })
+            .collect()
+    }
+}
+
+fn quat(q: &Quat) -> UnitQuaternion<f64> {
+    UnitQuaternion::new_unchecked(Quaternion::new(q.w, q.x, q.y, q.z))
+}
+
+fn v3(x: &crate::log::channels::Xyz) -> Vector3<f64> {
+    Vector3::new(x.x, x.y, x.z)
+}
+
+/// Latency samples as the companion logged them, in tick order.
+fn latency_us(d: &FlightLogData) -> Vec<f64> {
+    d.timing
+        .iter()
+        .filter_map(|t| t.msg.mocap_to_setpoint_us)
+        .collect()
+}
+
+/// The flight's scorecard (module docs).
+pub fn scorecard(d: &FlightLogData) -> Result<ReviewCard, ReviewError> {
+    if let Some(meta) = &d.sitl {
+        let (setup, counts) = sitl::parse_metadata(meta, latency_us(d))?;
+        let ticks: Vec<ScoreTick> = d.sitl_ticks.iter().map(|t| t.msg.to_score()).collect();
+        let truth: Vec<TruthSample> = d.sitl_truth.iter().map(|t| t.msg.to_score()).collect();
+        let card = score_flight(&setup, &counts, &ticks, &truth);
+        let stored: Option<Box<Scorecard>> = meta
+            .get("scorecard_json")
+            .and_then(|s| serde_json::from_str(s).ok());
+        let disagreements = match &stored {
+            Some(s) => differences(&card, s),
+            None => vec!["scorecard_json: missing or unreadable".into()],
+        };
+        return Ok(ReviewCard {
+            card,
+            origin: CardOrigin::Sitl {
+                stored,
+                disagreements,
+            },
+        });
+    }
+    companion_card(d)
+}
+
+/// Keys whose values differ (exactly: both went through the same code on the same bits).
+pub fn differences(a: &Scorecard, b: &Scorecard) -> Vec<String> {
+    let (va, vb) = (
+        serde_json::to_value(a).unwrap_or(Value::Null),
+        serde_json::to_value(b).unwrap_or(Value::Null),
+    );
+    let (Value::Object(ma), Value::Object(mb)) = (&va, &vb) else {
+        return vec!["not objects".into()];
+    };
+    let mut keys: Vec<&String> = ma.keys().chain(mb.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    keys.into_iter()
+        .filter(|k| ma.get(*k) != mb.get(*k))
+        .map(|k| {
+            format!(
+                "{k}: recomputed {}, stored {}",
+                ma.get(k).unwrap_or(&Value::Null),
+                mb.get(k).unwrap_or(&Value::Null)
+            )
+        })
+        .collect()
+}
+
+/// A scorecard from the companion's channels, the mocap pose standing in for the truth.
+fn companion_card(d: &FlightLogData) -> Result<ReviewCard, ReviewError> {
+    // Every per-tick channel but the optional ones is written on every tick, in order: the
+    // i-th message of each belongs to the same tick.
+    let n = d
+        .timing
+        .len()
+        .min(d.reference.len())
+        .min(d.mocap_vehicle.len());
+    if n == 0 {
+        return Err(ReviewError::NoTicks);
+    }
+    let sp: HashMap<u64, UnitQuaternion<f64>> = d
+        .setpoint
+        .iter()
+        .map(|s| (s.msg.seq, quat(&s.msg.att_w_flu)))
+        .collect();
+    let mut ticks = Vec::with_capacity(n);
+    let mut truth = Vec::with_capacity(n);
+    for i in 0..n {
+        let t = &d.timing[i].msg;
+        let r = &d.reference[i].msg;
+        let m = &d.mocap_vehicle[i].msg;
+        let att_sp = sp.get(&t.seq).copied();
+        ticks.push(ScoreTick {
+            t_s: t.t_s,
+            flying: att_sp.is_some(),
+            ref_pos_w_m: v3(&r.pos_w_m),
+            att_sp_w_flu: att_sp,
+            mass_est_kg: None,
+            ee_ref_b_m: None,
+        });
+        truth.push(TruthSample {
+            t_s: t.t_s,
+            pos_w_m: v3(&m.pose.position),
+            att_w_flu: quat(&m.pose.orientation),
+            end_effector_w_m: Vector3::zeros(),
+            total_mass_kg: f64::NAN,
+            crashed: false,
+        });
+    }
+    let mode = match d.meta.get("mode").map(String::as_str) {
+        Some("wire") => Mode::Wire,
+        Some("fast") => Mode::Fast,
+        _ => Mode::Real,
+    };
+    let setup = FlightSetup {
+        scenario: d.meta.get("scenario").cloned().unwrap_or_default(),
+        controller: String::new(),
+        gains: String::new(),
+        attitude: String::new(),
+        mode,
+        seed: 0,
+        score_from_s: 0.0,
+        duration_s: f64::INFINITY,
+        pickdrop_window_s: 5.0,
+    };
+    let counts = FlightCounts {
+        flying_from_s: ticks.iter().find(|t| t.flying).map(|t| t.t_s),
+        latency_us: latency_us(d),
+        frames_rx: 0,
+        frames_dropped: 0,
+        setpoints_tx: d.setpoint.len() as u64,
+        failsafes: vec![],
+        wall_s: 0.0,
+    };
+    Ok(ReviewCard {
+        card: score_flight(&setup, &counts, &ticks, &truth),
+        origin: CardOrigin::FromLog {
+            not_recorded: NOT_IN_COMPANION_LOG.to_vec(),
+        },
+    })
+}
+
+// ---------------------------------------------------------------------------------------
+// The report.
+
+/// One figure: an SVG, or why it is missing.
+struct Fig {
+    id: &'static str,
+    caption: String,
+    svg: Result<String, String>,
+}
+
+fn fig(id: &'static str, caption: &str, svg: Option<String>, missing: &str) -> Fig {
+    Fig {
+        id,
+        caption: caption.to_string(),
+        svg: svg.ok_or_else(|| missing.to_string()),
+    }
+}
+
+const NOT_RECORDED: &str = "not recorded in this log";
+/// Events of one kind listed at each end of the table.
+const EVENTS_SHOWN: usize = 3;
+
+fn chart(title: &str, y_label: &str, series: Vec<Series>, vmarks: &[f64]) -> Chart {
+    Chart {
+        title: title.into(),
+        x_label: "t (s, flight clock)".into(),
+        y_label: y_label.into(),
+        series,
+        hlines: vec![],
+        vmarks: vmarks.to_vec(),
+    }
+}
+
+/// The mass projection bounds of the effective config (`position.mass_min_kg`, `…max…`).
+fn mass_bounds(config_toml: &str) -> Option<(f64, f64)> {
+    let v: toml::Table = config_toml.parse().ok()?;
+    let p = v.get("position")?;
+    Some((
+        p.get("mass_min_kg")?.as_float()?,
+        p.get("mass_max_kg")?.as_float()?,
+    ))
+}
+
+/// The SVGs of the report, in order, each with an id (used by `--png` for file names).
+fn figures(d: &FlightLogData) -> Vec<Fig> {
+    let mut figs = Vec::new();
+    let marks: Vec<f64> = d
+        .events
+        .iter()
+        .filter(|e| e.msg.level >= 3)
+        .map(|e| e.msg.t_s)
+        .collect();
+    let est = &d.estimate;
+    let refs = &d.reference;
+    let truth = &d.sitl_truth;
+    let has_truth = !truth.is_empty();
+
+    // 3-D track (Figs. 5, 13).
+    let mut tracks = vec![Series3 {
+        name: "reference ζd".into(),
+        color: BLACK,
+        pts: refs
+            .iter()
+            .map(|r| [r.msg.pos_w_m.x, r.msg.pos_w_m.y, r.msg.pos_w_m.z])
+            .collect(),
+        dashed: true,
+    }];
+    if has_truth {
+        tracks.push(Series3 {
+            name: "true ζ (plant)".into(),
+            color: BLUE,
+            pts: truth
+                .iter()
+                .map(|t| [t.msg.pos_w_m.x, t.msg.pos_w_m.y, t.msg.pos_w_m.z])
+                .collect(),
+            dashed: false,
+        });
+    } else {
+        tracks.push(Series3 {
+            name: "estimated ζ".into(),
+            color: BLUE,
+            pts: est
+                .iter()
+                .map(|e| [e.msg.pos_w_m.x, e.msg.pos_w_m.y, e.msg.pos_w_m.z])
+                .collect(),
+            dashed: false,
+        });
+    }
+    let tracks: Vec<Series3> = tracks.into_iter().filter(|t| !t.pts.is_empty()).collect();
+    figs.push(fig(
+        "track3d",
+        "3-D track against the reference (paper Figs. 5, 13), isometric view",
+        if tracks.len() == 2 {
+            svg::track3d("3-D track", &tracks)
+        } else {
+            None
+        },
+        "the position or the reference is not recorded in this log",
+    ));
+
+    // Positions and errors (Figs. 6, 14).
+    for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+        let pick = |p: &crate::log::channels::Xyz| [p.x, p.y, p.z][k];
+        let mut s = vec![
+            Series::new(
+                &format!("{axis}d"),
+                BLACK,
+                refs.iter()
+                    .map(|r| (r.msg.t_s, pick(&r.msg.pos_w_m)))
+                    .collect(),
+            )
+            .dashed(),
+            Series::new(
+                &format!("{axis} estimate"),
+                BLUE,
+                est.iter()
+                    .map(|e| (e.msg.t_s, pick(&e.msg.pos_w_m)))
+                    .collect(),
+            ),
+        ];
+        if has_truth {
+            s.push(Series::new(
+                &format!("{axis} true"),
+                ORANGE,
+                truth
+                    .iter()
+                    .map(|t| (t.msg.t_s, pick(&t.msg.pos_w_m)))
+                    .collect(),
+            ));
+        }
+        let id = ["pos_x", "pos_y", "pos_z"][k];
+        figs.push(fig(
+            id,
+            &format!("Position {axis} against the reference (paper Figs. 6, 14)"),
+            svg::line_chart(&chart(&format!("position {axis}"), "m", s, &marks)),
+            NOT_RECORDED,
+        ));
+    }
+    let e1 = |k: usize| -> Vec<(f64, f64)> {
+        d.errors
+            .iter()
+            .map(|e| (e.msg.t_s, [e.msg.e1_m.x, e.msg.e1_m.y, e.msg.e1_m.z][k]))
+            .collect()
+    };
+    let e1n: Vec<(f64, f64)> = d
+        .errors
+        .iter()
+        .map(|e| (e.msg.t_s, v3(&e.msg.e1_m).norm()))
+        .collect();
+    figs.push(fig(
+        "pos_err",
+        "Position error e1 = ζ − ζd, estimate against reference (eq. 20; Figs. 6, 14)",
+        svg::line_chart(&chart(
+            "position error e1",
+            "m",
+            vec![
+                Series::new("e1 x", BLUE, e1(0)),
+                Series::new("e1 y", ORANGE, e1(1)),
+                Series::new("e1 z", GREEN, e1(2)),
+                Series::new("‖e1‖", BLACK, e1n),
+            ],
+            &marks,
+        )),
+        NOT_RECORDED,
+    ));
+
+    // Euler angles and errors (Figs. 7, 16).
+    for (k, name) in ["roll φ", "pitch θ", "yaw ψ"].iter().enumerate() {
+        let pick = |r: &crate::log::channels::Rpy| [r.roll, r.pitch, r.yaw][k];
+        let s = vec![
+            Series::new(
+                "setpoint",
+                BLACK,
+                d.setpoint
+                    .iter()
+                    .map(|s| (s.msg.t_s, pick(&s.msg.euler_zxy_rad)))
+                    .collect(),
+            )
+            .dashed(),
+            Series::new(
+                "estimate",
+                BLUE,
+                est.iter()
+                    .map(|e| (e.msg.t_s, pick(&e.msg.euler_zxy_rad)))
+                    .collect(),
+            ),
+        ];
+        let id = ["att_roll", "att_pitch", "att_yaw"][k];
+        figs.push(fig(
+            id,
+            &format!("Euler angle {name} (z-x-y, eq. 1) against the setpoint sent (Figs. 7, 16)"),
+            svg::line_chart(&chart(name, "rad", s, &marks)),
+            NOT_RECORDED,
+        ));
+    }
+    let ae = |f: fn(&crate::log::channels::TrackingErrorsMsg) -> f64| -> Vec<(f64, f64)> {
+        d.errors.iter().map(|e| (e.msg.t_s, f(&e.msg))).collect()
+    };
+    figs.push(fig(
+        "att_err",
+        "Attitude errors e3 = φ − φd, e5 = θ − θd, e7 = ψ − ψd (eqs. 21–22; Figs. 7, 16)",
+        svg::line_chart(&chart(
+            "attitude errors",
+            "rad",
+            vec![
+                Series::new("e3 (roll)", BLUE, ae(|e| e.e3_rad)),
+                Series::new("e5 (pitch)", ORANGE, ae(|e| e.e5_rad)),
+                Series::new("e7 (yaw)", GREEN, ae(|e| e.e7_rad)),
+            ],
+            &marks,
+        )),
+        NOT_RECORDED,
+    ));
+
+    // Arm joints and end-effector error (Figs. 8, 15).
+    figs.push(fig(
+        "arm_joints",
+        "Arm joints η1, η2: goal sent and position read back (Figs. 8, 15)",
+        svg::line_chart(&chart(
+            "arm joints",
+            "rad",
+            vec![
+                Series::new(
+                    "η1 goal",
+                    BLUE,
+                    d.arm
+                        .iter()
+                        .map(|a| (a.msg.t_s, a.msg.goal_rad.eta1))
+                        .collect(),
+                )
+                .dashed(),
+                Series::new(
+                    "η1",
+                    BLUE,
+                    d.arm
+                        .iter()
+                        .map(|a| (a.msg.t_s, a.msg.present_rad.eta1))
+                        .collect(),
+                ),
+                Series::new(
+                    "η2 goal",
+                    ORANGE,
+                    d.arm
+                        .iter()
+                        .map(|a| (a.msg.t_s, a.msg.goal_rad.eta2))
+                        .collect(),
+                )
+                .dashed(),
+                Series::new(
+                    "η2",
+                    ORANGE,
+                    d.arm
+                        .iter()
+                        .map(|a| (a.msg.t_s, a.msg.present_rad.eta2))
+                        .collect(),
+                ),
+            ],
+            &marks,
+        )),
+        "the arm is not recorded in this log (flown without the arm)",
+    ));
+    figs.push(fig(
+        "ee_err",
+        "End-effector error ‖p_e − p_e,d‖, p_e,d = ζd + X_e(ηd) (Figs. 8, 15)",
+        svg::line_chart(&chart(
+            "end-effector error",
+            "m",
+            vec![Series::new("‖p_e − p_e,d‖", PURPLE, ee_error(d))],
+            &marks,
+        )),
+        "not recorded in this log: the end effector's true position is known only to the \
+         simulator (a real flight would need the object or the end effector as a mocap body)",
+    ));
+
+    // Mass and disturbance estimates (Figs. 9, 16, 20).
+    let bounds = d.meta.get("config_toml").and_then(|c| mass_bounds(c));
+    let mut ms = vec![Series::new(
+        "m̂",
+        BLUE,
+        d.adaptive
+            .iter()
+            .map(|a| (a.msg.t_s, a.msg.mass_kg))
+            .collect(),
+    )];
+    if has_truth {
+        ms.push(
+            Series::new(
+                "true total mass",
+                BLACK,
+                truth
+                    .iter()
+                    .map(|t| (t.msg.t_s, t.msg.total_mass_kg))
+                    .collect(),
+            )
+            .dashed(),
+        );
+    }
+    let mut mc = chart("mass estimate m̂ (eq. 27)", "kg", ms, &marks);
+    if let Some((lo, hi)) = bounds {
+        mc.hlines = vec![
+            HLine {
+                y: lo,
+                label: format!("projection bound m_min = {lo} kg"),
+                color: RED,
+            },
+            HLine {
+                y: hi,
+                label: format!("projection bound m_max = {hi} kg"),
+                color: RED,
+            },
+        ];
+    }
+    figs.push(fig(
+        "mass",
+        &if bounds.is_some() {
+            "Mass estimate with its projection bounds (Figs. 9, 20)".to_string()
+        } else {
+            "Mass estimate (Figs. 9, 20); projection bounds not recorded in this log".to_string()
+        },
+        svg::line_chart(&mc),
+        NOT_RECORDED,
+    ));
+    figs.push(fig(
+        "disturbance",
+        "Robust term along thrust: ω̂ζ and δωζ (eq. 30; Fig. 16). The attitude axes' terms \
+         run in the autopilot and are not recorded in this log",
+        svg::line_chart(&chart(
+            "disturbance estimate (ζ axis)",
+            "m/s²",
+            vec![
+                Series::new(
+                    "ω̂ζ",
+                    BLUE,
+                    d.adaptive
+                        .iter()
+                        .map(|a| (a.msg.t_s, a.msg.omega_hat.zeta))
+                        .collect(),
+                ),
+                Series::new(
+                    "δωζ",
+                    ORANGE,
+                    d.adaptive
+                        .iter()
+                        .map(|a| (a.msg.t_s, a.msg.delta_omega.zeta))
+                        .collect(),
+                )
+                .dashed(),
+            ],
+            &marks,
+        )),
+        NOT_RECORDED,
+    ));
+    figs.push(fig(
+        "thrust",
+        "Collective thrust sent with each attitude setpoint",
+        svg::line_chart(&chart(
+            "thrust setpoint",
+            "N",
+            vec![Series::new(
+                "thrust",
+                GREEN,
+                d.setpoint
+                    .iter()
+                    .map(|s| (s.msg.t_s, s.msg.thrust_n))
+                    .collect(),
+            )],
+            &marks,
+        )),
+        NOT_RECORDED,
+    ));
+
+    // Timing.
+    let compute: Vec<f64> = d.timing.iter().map(|t| t.msg.compute_us).collect();
+    let lat = latency_us(d);
+    figs.push(fig(
+        "compute_hist",
+        "Loop timing: tick compute time (frame receipt → outputs ready)",
+        svg::histogram("tick compute time", "µs", &compute, BLUE),
+        NOT_RECORDED,
+    ));
+    figs.push(fig(
+        "latency_hist",
+        "Latency: mocap frame receipt → SET_ATTITUDE_TARGET sent",
+        svg::histogram("mocap → setpoint latency", "µs", &lat, ORANGE),
+        "not recorded in this log (no setpoint was sent)",
+    ));
+    figs.push(fig(
+        "compute_t",
+        "Tick compute time over the flight",
+        svg::line_chart(&chart(
+            "tick compute time",
+            "µs",
+            vec![Series::new(
+                "compute",
+                GREY,
+                d.timing
+                    .iter()
+                    .map(|t| (t.msg.t_s, t.msg.compute_us))
+                    .collect(),
+            )],
+            &marks,
+        )),
+        NOT_RECORDED,
+    ));
+
+    // Events.
+    let mut evs: Vec<(f64, u8, String)> = Vec::new();
+    let mut bands: Vec<(f64, f64, u8, String)> = Vec::new();
+    for (i, e, total, k) in event_kinds(d) {
+        let text = format!("[{}] {}", e.name, e.message);
+        if total > 2 * EVENTS_SHOWN && i > EVENTS_SHOWN && i <= total - EVENTS_SHOWN {
+            // One bar for the run in the middle, from its first to its last event.
+            match bands.iter_mut().find(|b| b.3 == k) {
+                Some(b) => b.1 = e.t_s,
+                None => bands.push((e.t_s, e.t_s, e.level, k)),
+            }
+        } else {
+            evs.push((e.t_s, e.level, text));
+        }
+    }
+    let bands: Vec<(f64, f64, u8, String)> = bands
+        .into_iter()
+        .map(|(a, b, l, k)| (a, b, l, format!("events like: {k}")))
+        .collect();
+    let (t0, t1) = d
+        .timing
+        .first()
+        .zip(d.timing.last())
+        .map_or((0.0, 0.0), |(a, b)| (a.msg.t_s, b.msg.t_s));
+    figs.push(fig(
+        "events",
+        "Event timeline (guards, mode changes, mission phases; hover a dot for its text)",
+        svg::timeline("events", &evs, &bands, t0, t1),
+        "no events in this log",
+    ));
+    figs
+}
+
+/// Every event with its index among events of its kind (1-based), that kind's count and
+/// the kind's text: events of one kind (same level, source and text but for its numbers),
+/// e.g. the 20 Hz arm tasks of a SITL mission, are shown by their first and last few.
+fn event_kinds(d: &FlightLogData) -> Vec<(usize, &crate::log::channels::LogMsg, usize, String)> {
+    let kind = |e: &crate::log::channels::LogMsg| {
+        // Each number (digits and their point) becomes one `#`.
+        let mut text = String::new();
+        let mut in_num = false;
+        for c in e.message.chars() {
+            let digit = c.is_ascii_digit() || (in_num && c == '.');
+            if digit && !in_num {
+                text.push('#');
+            } else if !digit {
+                text.push(c);
+            }
+            in_num = digit;
+        }
+        format!("{} [{}] {text}", e.level, e.name)
+    };
+    let mut per_kind: HashMap<String, usize> = HashMap::new();
+    for e in &d.events {
+        *per_kind.entry(kind(&e.msg)).or_default() += 1;
+    }
+    let mut seen: HashMap<String, usize> = HashMap::new();
+    d.events
+        .iter()
+        .map(|e| {
+            let k = kind(&e.msg);
+            let total = per_kind.get(&k).copied().unwrap_or(0);
+            let n = seen.entry(k.clone()).or_default();
+            *n += 1;
+            (*n, &e.msg, total, k)
+        })
+        .collect()
+}
+
+/// ‖p_e − (ζd + X_e(ηd))‖ at every tick the simulator joined to a truth frame.
+fn ee_error(d: &FlightLogData) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    let truth = &d.sitl_truth;
+    let mut j = 0;
+    for t in &d.sitl_ticks {
+        let t = &t.msg;
+        while j + 1 < truth.len() && truth[j].msg.t_s < t.t_s - 1e-9 {
+            j += 1;
+        }
+        let (Some(tr), Some(b)) = (truth.get(j), &t.ee_ref_b_m) else {
+            continue;
+        };
+        if (tr.msg.t_s - t.t_s).abs() > 1e-6 || !t.flying {
+            continue;
+        }
+        let want = v3(&t.ref_pos_w_m) + v3(b);
+        out.push((t.t_s, (v3(&tr.msg.end_effector_w_m) - want).norm()));
+    }
+    out
+}
+
+/// The SVG figures by id (for `--png`); missing figures are left out.
+pub fn figure_svgs(d: &FlightLogData) -> Vec<(&'static str, String)> {
+    figures(d)
+        .into_iter()
+        .filter_map(|f| f.svg.ok().map(|s| (f.id, s)))
+        .collect()
+}
+
+const STYLE: &str = "body{font-family:sans-serif;margin:24px auto;max-width:820px;color:#222}\
+h1{font-size:22px}h2{font-size:17px;margin-top:28px;border-bottom:1px solid #ddd}\
+table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ddd;padding:3px 8px;text-align:left}\
+td.num{text-align:right;font-family:monospace}figure{margin:14px 0}figcaption{font-size:12px;color:#555}\
+.missing{border:1px dashed #bbb;padding:8px;margin:14px 0;font-size:13px;color:#555}\
+.warn{background:#fff3cd;border:1px solid #e0c060;padding:8px}.ok{color:#2a7a2a}\
+pre{background:#f6f6f6;padding:8px;font-size:12px;overflow:auto;max-height:480px}";
+
+/// The check the browser test reads: every `figure.plot` must hold an SVG with data marks
+/// and a non-empty box; it writes the count into `#plot-check` and logs a console error for
+/// each failure (a script error leaves the marker unwritten).
+const SCRIPT: &str = r#"(function(){
+var figs=document.querySelectorAll('figure.plot');var drawn=0;
+figs.forEach(function(f){var s=f.querySelector('svg');
+var n=s?s.querySelectorAll('polyline,circle,rect').length:0;var b=s?s.getBBox():null;
+if(s&&n>2&&b.width>0&&b.height>0){drawn++;f.setAttribute('data-drawn','yes');}
+else{console.error('plot not drawn: '+f.id);}});
+var p=document.getElementById('plot-check');
+p.textContent='plots drawn: '+drawn+' of '+figs.length;
+p.setAttribute('data-ok',(drawn===figs.length&&figs.length>0)?'yes':'no');
+})();"#;
+
+/// The whole report as one HTML document (no external references of any kind).
+pub fn report_html(
+    d: &FlightLogData,
+    card: &Result<ReviewCard, ReviewError>,
+    log_name: &str,
+) -> String {
+    let mut h = String::with_capacity(512 * 1024);
+    let scen = d.meta.get("scenario").map(String::as_str).unwrap_or("?");
+    let _ = write!(
+        h,
+        "<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>Flight review: {}</title><style>{STYLE}</style></head><body>",
+        esc(scen)
+    );
+    let _ = write!(
+        h,
+        "<h1>Flight review: {}</h1><p>Log <code>{}</code>, {}.</p>",
+        esc(scen),
+        esc(log_name),
+        esc(&d.describe())
+    );
+    match d.completeness() {
+        Completeness::Complete => {}
+        Completeness::NotClosed => h.push_str(
+            "<p class=\"warn\">The writer did not close this log: it may end early. Everything below is what could be read.</p>",
+        ),
+        Completeness::Truncated {
+            valid_bytes,
+            file_bytes,
+            reason,
+        } => {
+            let _ = write!(
+                h,
+                "<p class=\"warn\">TRUNCATED log: {valid_bytes} of {file_bytes} bytes readable (stopped at: {}). Everything below is what could be read.</p>",
+                esc(reason)
+            );
+        }
+    }
+    if !d.undecodable.is_empty() {
+        let list: Vec<String> = d
+            .undecodable
+            .iter()
+            .map(|(k, v)| format!("{k}: {v}"))
+            .collect();
+        let _ = write!(
+            h,
+            "<p class=\"warn\">Messages that did not decode (left out): {}</p>",
+            esc(&list.join(", "))
+        );
+    }
+
+    h.push_str("<h2>Scorecard</h2>");
+    match card {
+        Ok(c) => {
+            match &c.origin {
+                CardOrigin::Sitl {
+                    disagreements,
+                    stored,
+                } => {
+                    if disagreements.is_empty() {
+                        h.push_str("<p class=\"ok\">Recomputed from the simulator's records in this log; equal, key by key, to the scorecard <code>osprey sitl</code> printed for this flight.</p>");
+                    } else {
+                        let _ = write!(
+                            h,
+                            "<p class=\"warn\">Recomputed from the simulator's records; it differs from the scorecard stored by <code>osprey sitl</code>{}: {}</p>",
+                            if stored.is_some() { "" } else { " (none stored)" },
+                            esc(&disagreements.join("; "))
+                        );
+                    }
+                }
+                CardOrigin::FromLog { .. } => h.push_str(
+                    "<p>From the companion's channels, with the mocap pose as the truth (no simulator records in this log); keys the log cannot determine say so.</p>",
+                ),
+            }
+            h.push_str("<table><tr><th>key</th><th>value</th></tr>");
+            for (k, v) in c.rows() {
+                let _ = write!(h, "<tr><td>{k}</td><td class=\"num\">{}</td></tr>", esc(&v));
+            }
+            h.push_str("</table>");
+        }
+        Err(e) => {
+            let _ = write!(
+                h,
+                "<p class=\"warn\">No scorecard: {}</p>",
+                esc(&e.to_string())
+            );
+        }
+    }
+
+    h.push_str("<h2>Figures</h2><p id=\"plot-check\" data-ok=\"pending\">plots: checking…</p>");
+    for f in figures(d) {
+        match f.svg {
+            Ok(s) => {
+                let _ = write!(
+                    h,
+                    "<figure class=\"plot\" id=\"fig-{}\">{s}<figcaption>{}</figcaption></figure>",
+                    f.id,
+                    esc(&f.caption)
+                );
+            }
+            Err(why) => {
+                let _ = write!(
+                    h,
+                    "<div class=\"missing\" id=\"fig-{}\"><b>{}</b>: {}</div>",
+                    f.id,
+                    esc(&f.caption),
+                    esc(&why)
+                );
+            }
+        }
+    }
+
+    h.push_str("<h2>Events</h2>");
+    if d.events.is_empty() {
+        h.push_str("<p>No events in this log.</p>");
+    } else {
+        let _ = write!(
+            h,
+            "<p>{} events; kinds with more than {} are shown by their first {} and last {}.</p>",
+            d.events.len(),
+            2 * EVENTS_SHOWN,
+            EVENTS_SHOWN,
+            EVENTS_SHOWN
+        );
+        h.push_str("<table><tr><th>t (s)</th><th>level</th><th>source</th><th>message</th></tr>");
+        for (i, e, total, _) in event_kinds(d) {
+            if total > 2 * EVENTS_SHOWN && i > EVENTS_SHOWN && i <= total - EVENTS_SHOWN {
+                if i == EVENTS_SHOWN + 1 {
+                    let _ = write!(
+                        h,
+                        "<tr><td></td><td></td><td>{}</td><td>… {} more like this …</td></tr>",
+                        esc(&e.name),
+                        total - 2 * EVENTS_SHOWN
+                    );
+                }
+                continue;
+            }
+            let lvl = ["?", "debug", "info", "warning", "error", "fatal"]
+                .get(usize::from(e.level))
+                .copied()
+                .unwrap_or("?");
+            let _ = write!(
+                h,
+                "<tr><td class=\"num\">{:.3}</td><td>{lvl}</td><td>{}</td><td>{}</td></tr>",
+                e.t_s,
+                esc(&e.name),
+                esc(&e.message)
+            );
+        }
+        h.push_str("</table>");
+    }
+
+    h.push_str("<h2>Flight</h2><table>");
+    let get = |k: &str| {
+        d.meta
+            .get(k)
+            .filter(|v| !v.is_empty())
+            .cloned()
+            .unwrap_or_else(|| NOT_RECORDED.to_string())
+    };
+    for k in [
+        "git_rev",
+        "osprey_version",
+        "model_sha256",
+        "scenario",
+        "mode",
+        "created_utc",
+        "format_version",
+    ] {
+        let _ = write!(h, "<tr><td>{k}</td><td>{}</td></tr>", esc(&get(k)));
+    }
+    if let Some(s) = &d.sitl {
+        for k in ["controller", "gains", "attitude", "seed"] {
+            if let Some(v) = s.get(k) {
+                let _ = write!(h, "<tr><td>sitl {k}</td><td>{}</td></tr>", esc(v));
+            }
+        }
+    }
+    h.push_str(
+        "</table><h2>Messages per topic</h2><table><tr><th>topic</th><th>messages</th></tr>",
+    );
+    let counts: BTreeMap<&String, &u64> = d.counts.iter().collect();
+    for (k, v) in counts {
+        let _ = write!(h, "<tr><td>{}</td><td class=\"num\">{v}</td></tr>", esc(k));
+    }
+    h.push_str("</table>");
+    if let Some(end) = &d.end {
+        h.push_str("<h2>Writer's closing record</h2><table>");
+        for (k, v) in end {
+            let _ = write!(
+                h,
+                "<tr><td>{}</td><td class=\"num\">{}</td></tr>",
+                esc(k),
+                esc(v)
+            );
+        }
+        h.push_str("</table>");
+    }
+    let _ = write!(
+        h,
+        "<h2>Effective config</h2><pre>{}</pre>",
+        esc(&get("config_toml"))
+    );
+    let _ = write!(h, "<script>{SCRIPT}</script></body></html>");
+    h
+}
