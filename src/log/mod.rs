@@ -26,7 +26,7 @@
 //!
 //! Metadata `osprey`: format_version, osprey_version, git_rev, scenario, mode, model_sha256,
 //! config_toml (effective config), clock_offset_ns, created_utc. Metadata `osprey.end`:
-//! counts written and dropped. A wire-SITL log also carries the simulator's truth and
+//! counts written and dropped, and the run's own counters (`run.*`, from `runtime::run`). A wire-SITL log also carries the simulator's truth and
 //! scorecard ([`sitl`]: `/sitl/tick`, `/sitl/truth`, metadata `osprey.sitl`).
 
 pub mod channels;

@@ -15,8 +15,9 @@
 //!
 //! Metadata records: `osprey` (written and flushed first: git revision, scenario, model
 //! sha256, the flight-clock → UTC offset, the effective config as TOML) and `osprey.end`
-//! (written at close: counts of what was written and dropped). A log without `osprey.end`
-//! was not closed.
+//! (written at close: counts of what was written and dropped, plus whatever the caller of
+//! [`FlightLog::finish_with`] adds — the runtime's `run.*` counters). A log without
+//! `osprey.end` was not closed.
 //!
 //! Why `foxglove` and not the `mcap` crate directly: foxglove wraps the same `mcap` writer
 //! and covers what the log needs (schemas, chunk flush, metadata). One limit: its sink
@@ -285,7 +286,8 @@ pub struct LogSummary {
 enum Msg {
     Tick(Tick),
     Event(Event),
-    Close,
+    /// Close, adding these entries to the `osprey.end` record.
+    Close(BTreeMap<String, String>),
 }
 
 #[derive(Default)]
@@ -523,15 +525,21 @@ impl FlightLog {
     /// Write what is queued, close the file (summary, footer) and report. Records sent after
     /// this (through leftover senders) are counted as dropped.
     pub fn finish(mut self) -> Result<LogSummary, LogError> {
-        self.close()
+        self.close(BTreeMap::new())
     }
 
-    fn close(&mut self) -> Result<LogSummary, LogError> {
+    /// [`Self::finish`], with `run` added to the closing `osprey.end` record (the run's own
+    /// counters, which only the caller has).
+    pub fn finish_with(mut self, run: BTreeMap<String, String>) -> Result<LogSummary, LogError> {
+        self.close(run)
+    }
+
+    fn close(&mut self, run: BTreeMap<String, String>) -> Result<LogSummary, LogError> {
         let Some(thread) = self.thread.take() else {
             return Err(LogError::ThreadPanicked);
         };
         // Blocking send: closing is off the flight path, and the writer is draining.
-        let _ = self.sender.tx.send(Msg::Close);
+        let _ = self.sender.tx.send(Msg::Close(run));
         thread.join().map_err(|_| LogError::ThreadPanicked)
     }
 }
@@ -539,7 +547,7 @@ impl FlightLog {
 impl Drop for FlightLog {
     fn drop(&mut self) {
         if self.thread.is_some() {
-            let _ = self.close();
+            let _ = self.close(BTreeMap::new());
         }
     }
 }
@@ -561,6 +569,7 @@ struct Writer {
 impl Writer {
     fn run(mut self) -> LogSummary {
         let mut last_flush = Instant::now();
+        let mut run = BTreeMap::new();
         let mut msgs: Vec<(usize, Vec<u8>)> = Vec::with_capacity(CHANNELS.len());
         loop {
             let wait = self.flush_interval.saturating_sub(last_flush.elapsed());
@@ -573,7 +582,11 @@ impl Writer {
                     self.write_event(&e);
                     self.counters.queued.fetch_sub(1, Ordering::Relaxed);
                 }
-                Ok(Msg::Close) | Err(RecvTimeoutError::Disconnected) => break,
+                Ok(Msg::Close(r)) => {
+                    run = r;
+                    break;
+                }
+                Err(RecvTimeoutError::Disconnected) => break,
                 Err(RecvTimeoutError::Timeout) => {}
             }
             if last_flush.elapsed() >= self.flush_interval
@@ -588,10 +601,10 @@ impl Writer {
             match m {
                 Msg::Tick(t) => self.write_tick(&t, &mut msgs),
                 Msg::Event(e) => self.write_event(&e),
-                Msg::Close => {}
+                Msg::Close(_) => {}
             }
         }
-        self.finish()
+        self.finish(run)
     }
 
     fn write_tick(&mut self, t: &Tick, msgs: &mut Vec<(usize, Vec<u8>)>) {
@@ -643,11 +656,11 @@ impl Writer {
         }
     }
 
-    fn finish(mut self) -> LogSummary {
+    fn finish(mut self, run: BTreeMap<String, String>) -> LogSummary {
         self.summary.ticks_dropped = self.counters.ticks_dropped.load(Ordering::Relaxed);
         self.summary.events_dropped = self.counters.events_dropped.load(Ordering::Relaxed);
         let s = &self.summary;
-        let end: BTreeMap<String, String> = [
+        let mut end: BTreeMap<String, String> = [
             ("ticks_written", s.ticks_written),
             ("ticks_dropped", s.ticks_dropped),
             ("events_written", s.events_written),
@@ -659,6 +672,9 @@ impl Writer {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v.to_string()))
         .collect();
+        for (k, v) in run {
+            end.entry(k).or_insert(v);
+        }
         if let Some(h) = self.handle.take() {
             let ok = h.write_metadata(META_END, end).is_ok();
             match h.close() {

@@ -8,9 +8,10 @@
 //! `osprey sitl` itself called — using the latency samples from the companion's own
 //! `/timing` channel, then checked key by key against the scorecard `osprey sitl` stored
 //! (any disagreement is reported, never hidden). A log without that side (`osprey fly`, or
-//! a SITL log truncated before it) gets the keys that the companion's channels determine,
-//! with the mocap pose as the truth (the scorecard's definition for a real flight); the
-//! rest are `null` and listed under `not_recorded`.
+//! a SITL log truncated before it) gets the keys that the companion's channels and its
+//! closing record (`run.*` counters in `osprey.end`) determine, with the mocap pose as the
+//! truth (the scorecard's definition for a real flight); the rest are `null` and listed
+//! under `not_recorded`.
 //!
 //! **The report** draws the paper's figures for the flight: the 3-D track against the
 //! reference (Figs. 5, 13), positions and errors e1 (6, 14; eq. 20), z-x-y Euler angles
@@ -246,7 +247,7 @@ fn companion_card(d: &FlightLogData) -> Result<ReviewCard, ReviewError> {
         duration_s: f64::INFINITY,
         pickdrop_window_s: 5.0,
     };
-    let counts = FlightCounts {
+    let mut counts = FlightCounts {
         flying_from_s: ticks.iter().find(|t| t.flying).map(|t| t.t_s),
         latency_us: latency_us(d),
         frames_rx: 0,
@@ -255,11 +256,42 @@ fn companion_card(d: &FlightLogData) -> Result<ReviewCard, ReviewError> {
         failsafes: vec![],
         wall_s: 0.0,
     };
+    let mut setup = setup;
+    let mut not_recorded = NOT_IN_COMPANION_LOG.to_vec();
+    // The run's own counters, when the companion closed the log (`osprey fly`, `sitl`).
+    let run = |k: &str| {
+        d.end
+            .as_ref()
+            .and_then(|e| e.get(&format!("run.{k}")))
+            .filter(|v| !v.is_empty())
+    };
+    let mut known = |k: &'static str| not_recorded.retain(|n| *n != k);
+    if let Some(v) = run("controller") {
+        setup.controller = v.clone();
+        known("controller");
+    }
+    if let Some(v) = run("frames_rx").and_then(|v| v.parse().ok()) {
+        counts.frames_rx = v;
+        known("frames_rx");
+    }
+    if let Some(v) = run("frames_dropped").and_then(|v| v.parse().ok()) {
+        counts.frames_dropped = v;
+        known("frames_dropped");
+    }
+    if let Some(v) = run("setpoints_tx").and_then(|v| v.parse().ok()) {
+        counts.setpoints_tx = v;
+    }
+    if let Some(v) = run("failsafes").and_then(|v| serde_json::from_str(v).ok()) {
+        counts.failsafes = v;
+        known("failsafes");
+    }
+    if let Some(v) = run("wall_s").and_then(|v| v.parse().ok()) {
+        counts.wall_s = v;
+        known("wall_s");
+    }
     Ok(ReviewCard {
         card: score_flight(&setup, &counts, &ticks, &truth),
-        origin: CardOrigin::FromLog {
-            not_recorded: NOT_IN_COMPANION_LOG.to_vec(),
-        },
+        origin: CardOrigin::FromLog { not_recorded },
     })
 }
 

@@ -289,8 +289,31 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
     if let Some(h) = arm_thread {
         join(h, "arm");
     }
-    report.log = Some(log.finish()?);
+    // The run's counters go into the log's closing record, so `osprey review` can score a
+    // real flight with them.
     report.wall_s = wall.elapsed().as_secs_f64();
+    let run: std::collections::BTreeMap<String, String> = [
+        ("run.controller", opts.controller.clone()),
+        ("run.frames_rx", report.frames_rx.to_string()),
+        ("run.frames_dropped", report.frames_dropped.to_string()),
+        ("run.setpoints_tx", report.setpoints_tx.to_string()),
+        (
+            "run.failsafes",
+            serde_json::to_string(&report.failsafes).unwrap_or_default(),
+        ),
+        ("run.wall_s", report.wall_s.to_string()),
+        (
+            "run.flying_from_s",
+            report
+                .flying_from_s
+                .map(|x| x.to_string())
+                .unwrap_or_default(),
+        ),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    report.log = Some(log.finish_with(run)?);
     report.final_phase = Some(mission.phase());
     report.pilot_override = companion.pilot_override();
     result.map(|()| report)

@@ -95,6 +95,11 @@ fn given_a_wire_sitl_flight_when_reviewed_then_its_scorecard_equals_the_one_sitl
         assert_eq!(s.msg.t_s, r.msg.t_s);
         assert_eq!(s.msg.ref_pos_w_m, r.msg.pos_w_m);
     }
+    // The runtime's closing record carries the run's counters too (what a real flight's
+    // review scores with).
+    let end = d.end.as_ref().unwrap();
+    assert_eq!(end["run.frames_rx"], r["frames_rx"].to_string());
+    assert_eq!(end["run.setpoints_tx"], r["setpoints_tx"].to_string());
     let c = review::scorecard(&d).unwrap();
     assert!(
         matches!(&c.origin, CardOrigin::Sitl { disagreements, stored: Some(_) } if disagreements.is_empty())
@@ -356,6 +361,11 @@ const EPOCH: ClockEpoch = ClockEpoch {
 
 /// A small companion log (no simulator side): `n` ticks at 120 Hz, chunks every 50 ticks.
 fn small_log(path: &Path, n: u64) {
+    small_log_with(path, n, None)
+}
+
+/// [`small_log`], closed with these `run.*` counters (as `osprey fly` closes its log).
+fn small_log_with(path: &Path, n: u64, run: Option<&[(&str, &str)]>) {
     let meta = LogMetadata::new("review-test", "real", &Config::default(), None).unwrap();
     let opts = LogOptions {
         queue_len: n as usize + 100,
@@ -381,7 +391,16 @@ fn small_log(path: &Path, n: u64) {
             .unwrap();
         }
     }
-    log.finish().unwrap();
+    match run {
+        None => log.finish().unwrap(),
+        Some(kv) => log
+            .finish_with(
+                kv.iter()
+                    .map(|(k, v)| (k.to_string(), v.to_string()))
+                    .collect(),
+            )
+            .unwrap(),
+    };
 }
 
 #[test]
@@ -405,6 +424,31 @@ fn given_a_companion_log_without_the_simulator_side_then_unknown_keys_say_not_re
             .unwrap()
             .contains(&Value::from("ee_rms_m"))
     );
+    // Closed by the runtime with its counters: those keys are known.
+    let closed = d.join("closed.mcap");
+    small_log_with(
+        &closed,
+        240,
+        Some(&[
+            ("run.controller", "adaptive"),
+            ("run.frames_rx", "240"),
+            ("run.frames_dropped", "3"),
+            ("run.setpoints_tx", "239"),
+            ("run.failsafes", "[\"mocap_stale\"]"),
+            ("run.wall_s", "2.5"),
+            ("run.flying_from_s", "0.5"),
+        ]),
+    );
+    let v2 = review::scorecard(&reader::read_file(&closed).unwrap())
+        .unwrap()
+        .to_json();
+    assert_eq!(v2["controller"], "adaptive");
+    assert_eq!(v2["frames_rx"], 240);
+    assert_eq!(v2["frames_dropped"], 3);
+    assert_eq!(v2["setpoints_tx"], 239);
+    assert_eq!(v2["failsafes"], serde_json::json!(["mocap_stale"]));
+    assert_eq!(v2["wall_s"], 2.5);
+    assert_eq!(v2["crashed"], Value::Null);
     let html = review::report_html(&data, &Ok(c), "real.mcap");
     assert!(html.contains("not recorded in this log"));
     assert!(
