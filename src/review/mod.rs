@@ -510,52 +510,41 @@ fn figures(d: &FlightLogData) -> Vec<Fig> {
     ));
 
     // Arm joints and end-effector error (Figs. 8, 15).
-    figs.push(fig(
-        "arm_joints",
-        "Arm joints η1, η2: goal sent and position read back (Figs. 8, 15)",
-        svg::line_chart(&chart(
-            "arm joints",
-            "rad",
-            vec![
-                Series::new(
-                    "η1 goal",
-                    BLUE,
-                    d.arm
-                        .iter()
-                        .map(|a| (a.msg.t_s, a.msg.goal_rad.eta1))
-                        .collect(),
-                )
-                .dashed(),
-                Series::new(
-                    "η1",
-                    BLUE,
-                    d.arm
-                        .iter()
-                        .map(|a| (a.msg.t_s, a.msg.present_rad.eta1))
-                        .collect(),
-                ),
-                Series::new(
-                    "η2 goal",
-                    ORANGE,
-                    d.arm
-                        .iter()
-                        .map(|a| (a.msg.t_s, a.msg.goal_rad.eta2))
-                        .collect(),
-                )
-                .dashed(),
-                Series::new(
-                    "η2",
-                    ORANGE,
-                    d.arm
-                        .iter()
-                        .map(|a| (a.msg.t_s, a.msg.present_rad.eta2))
-                        .collect(),
-                ),
-            ],
-            &marks,
-        )),
-        "the arm is not recorded in this log (flown without the arm)",
-    ));
+    for (k, (id, name)) in [("arm_eta1", "η1 (shoulder)"), ("arm_eta2", "η2 (elbow)")]
+        .iter()
+        .enumerate()
+    {
+        let pick = |j: &crate::log::channels::Joints| if k == 0 { j.eta1 } else { j.eta2 };
+        figs.push(fig(
+            id,
+            &format!("Arm joint {name}: goal sent and position read back (Figs. 8, 15)"),
+            svg::line_chart(&chart(
+                &format!("arm joint {name}"),
+                "rad",
+                vec![
+                    Series::new(
+                        "goal",
+                        BLACK,
+                        d.arm
+                            .iter()
+                            .map(|a| (a.msg.t_s, pick(&a.msg.goal_rad)))
+                            .collect(),
+                    )
+                    .dashed(),
+                    Series::new(
+                        "present",
+                        BLUE,
+                        d.arm
+                            .iter()
+                            .map(|a| (a.msg.t_s, pick(&a.msg.present_rad)))
+                            .collect(),
+                    ),
+                ],
+                &marks,
+            )),
+            "the arm is not recorded in this log (flown without the arm)",
+        ));
+    }
     figs.push(fig(
         "ee_err",
         "End-effector error ‖p_e − p_e,d‖, p_e,d = ζd + X_e(ηd) (Figs. 8, 15)",

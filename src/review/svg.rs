@@ -303,10 +303,15 @@ pub fn line_chart(c: &Chart) -> Option<String> {
     for s in &c.series {
         let _ = write!(
             o,
-            r#"<line x1="{lx:.1}" y1="{y:.1}" x2="{x2:.1}" y2="{y:.1}" stroke="{c}" stroke-width="2"/><text x="{tx:.1}" y="{ty:.1}">{n}</text>"#,
+            r#"<line x1="{lx:.1}" y1="{y:.1}" x2="{x2:.1}" y2="{y:.1}" stroke="{c}" stroke-width="2"{dash}/><text x="{tx:.1}" y="{ty:.1}">{n}</text>"#,
             y = MT + 10.0,
             x2 = lx + 16.0,
             c = s.color,
+            dash = if s.dashed {
+                r#" stroke-dasharray="4 2""#
+            } else {
+                ""
+            },
             tx = lx + 20.0,
             ty = MT + 14.0,
             n = esc(&s.name)
