@@ -13,6 +13,7 @@ pub mod config;
 pub mod fly;
 pub mod mocap;
 mod realtime;
+pub mod review;
 mod signals;
 pub mod sitl;
 pub mod train;
@@ -44,6 +45,8 @@ pub enum Command {
     Check(check::CheckArgs),
     /// Sweep the mass projection bounds and adaptive/robust gains in the fast SITL; recommend a setting.
     Tune(tune::TuneArgs),
+    /// Review a flight log: scorecard, HTML report with the paper's figures, PNGs.
+    Review(review::ReviewArgs),
     /// Train the DDPG arm policy (`--features train`), or evaluate a model (`--eval`).
     Train(train::TrainArgs),
 }
@@ -56,6 +59,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Sitl(args) => sitl::run(args),
         Command::Fly(args) => fly::run(args),
         Command::Check(args) => check::run(args),
+        Command::Review(args) => review::run(args),
         Command::Train(args) => train::run(args),
         Command::Tune(args) => tune::run(args),
     }
