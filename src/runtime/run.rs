@@ -111,6 +111,9 @@ pub struct RunReport {
     pub setpoints_tx: u64,
     /// NatNet receipt → SET_ATTITUDE_TARGET sent, µs, one per setpoint.
     pub latency_us: Vec<f64>,
+    /// Wall-clock receipt time of every frame, s since the run started (the loop's jitter:
+    /// [`super::timing::jitter`]).
+    pub rx_wall_s: Vec<f64>,
     /// Receipt → outputs ready, µs, one per tick.
     pub compute_us: Vec<f64>,
     pub failsafes: Vec<String>,
@@ -187,13 +190,7 @@ fn mode_name(profile: crate::config::AutopilotProfile, m: FlightMode) -> &'stati
 }
 
 fn percentile(v: &[f64], p: f64) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(|a, b| a.total_cmp(b));
-    let i = ((p / 100.0) * (s.len() - 1) as f64).round() as usize;
-    s.get(i.min(s.len() - 1)).copied()
+    crate::scorecard::percentile(v, p)
 }
 
 impl RunReport {
@@ -301,8 +298,31 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
     if let Some(h) = arm_thread {
         join(h, "arm");
     }
-    report.log = Some(log.finish()?);
+    // The run's counters go into the log's closing record, so `osprey review` can score a
+    // real flight with them.
     report.wall_s = wall.elapsed().as_secs_f64();
+    let run: std::collections::BTreeMap<String, String> = [
+        ("run.controller", opts.controller.clone()),
+        ("run.frames_rx", report.frames_rx.to_string()),
+        ("run.frames_dropped", report.frames_dropped.to_string()),
+        ("run.setpoints_tx", report.setpoints_tx.to_string()),
+        (
+            "run.failsafes",
+            serde_json::to_string(&report.failsafes).unwrap_or_default(),
+        ),
+        ("run.wall_s", report.wall_s.to_string()),
+        (
+            "run.flying_from_s",
+            report
+                .flying_from_s
+                .map(|x| x.to_string())
+                .unwrap_or_default(),
+        ),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    report.log = Some(log.finish_with(run)?);
     report.final_phase = Some(mission.phase());
     report.pilot_override = companion.pilot_override();
     result.map(|()| report)
@@ -365,7 +385,13 @@ fn control_loop(
             }
         }
         let received = natnet.recv_frame(watchdog)?;
-        let wall_rx = Instant::now();
+        // The latency starts when the datagram was read (before its decode).
+        let wall_rx = received.as_ref().map_or_else(Instant::now, |r| r.rx_wall);
+        if received.is_some() {
+            report
+                .rx_wall_s
+                .push(wall_rx.saturating_duration_since(wall).as_secs_f64());
+        }
         let now = clock.now();
         let mut sample = None;
         let mut target = None;
