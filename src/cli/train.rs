@@ -41,8 +41,9 @@ pub struct TrainArgs {
     pub beta_setpoint: f64,
     /// How an action becomes joint set-points: `absolute` (the paper: the set-points
     /// themselves, spanning the joint limits) or `increment:R` (a step of at most R rad/s ·
-    /// the 50 ms period from the previous set-point).
-    #[arg(long, default_value = "absolute")]
+    /// the 50 ms period from the previous set-point; the shipped default: README "Training
+    /// the arm policy").
+    #[arg(long, default_value = "increment:0.2")]
     pub action: String,
     /// Which periodic evaluation's actor to export: `return` (highest mean eq.-16 return) or
     /// `final-error` (lowest mean final end-effector error).

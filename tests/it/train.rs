@@ -52,16 +52,19 @@ fn given_the_shipped_model_when_evaluated_then_it_reproduces_the_figures_its_spe
         );
     }
     assert_eq!(r["crashed"].as_u64(), Some(0));
+    // Issue #8's thresholds the shipped model meets (on the same evaluation, so no second
+    // 100-target run): final end-effector error median ≤ 1 cm, and RMS pitch during the
+    // reaches at least 2× lower than the IK baseline's.
+    let f = |k: &str| r[k].as_f64().unwrap();
+    assert!(f("ee_err_median_m") <= 0.01, "{r}");
+    assert!(f("ratio") >= 2.0, "{r}");
 }
 
 #[test]
-#[ignore = "the shipped policy does not meet issue #8's thresholds yet (figures in models/arm_policy.json)"]
-fn given_the_shipped_model_when_evaluated_then_it_meets_the_acceptance_thresholds() {
+#[ignore = "the shipped policy's p95 end-effector error is 2.75 cm, over issue #8's 2 cm (README, Training the arm policy)"]
+fn given_the_shipped_model_when_evaluated_then_its_p95_error_is_within_2_cm() {
     let Some(r) = shipped_eval() else { return };
-    let f = |k: &str| r[k].as_f64().unwrap();
-    assert!(f("ee_err_median_m") <= 0.01, "{r}");
-    assert!(f("ee_err_p95_m") <= 0.02, "{r}");
-    assert!(f("ratio") >= 2.0, "{r}");
+    assert!(r["ee_err_p95_m"].as_f64().unwrap() <= 0.02, "{r}");
 }
 
 #[test]
