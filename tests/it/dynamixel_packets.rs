@@ -125,3 +125,26 @@ fn the_header_pattern_in_parameters_is_stuffed() {
     let crc = osprey_sitl::servo::protocol::crc16(0, &got[..15]);
     assert_eq!(&got[15..], &crc.to_le_bytes());
 }
+
+#[test]
+fn given_a_status_packet_with_a_length_below_four_then_the_link_reports_it_and_does_not_panic() {
+    // Regression: dynamixel2 0.9.1's status reader panicked on this 9-byte packet (LENGTH 2:
+    // no room for instruction, error and CRC), taking the arm's thread down. The link now
+    // parses status packets itself (io::dynamixel::status).
+    let mut short = vec![0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x02, 0x00];
+    let crc = osprey::io::dynamixel::status::crc16(&short);
+    short.extend_from_slice(&crc.to_le_bytes());
+    let answer: &'static [&'static [u8]] = Box::leak(vec![&*short.leak()].into_boxed_slice());
+    let (got, (r, stats)) = exchange(PING_ID1.len(), answer, |l| {
+        let r = l.ping(1);
+        (r, l.stats())
+    });
+    assert_eq!(got, PING_ID1);
+    match r {
+        Err(DxlError::BadReply { id: 1, detail, .. }) => {
+            assert!(detail.contains("LENGTH 2"), "{detail}")
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!((stats.bad_replies, stats.replies), (1, 0));
+}

@@ -1,12 +1,13 @@
 //! The serial link to the servos: Protocol 2.0 transactions on `dynamixel2`, each bounded by
 //! one configured deadline and every failure counted.
 //!
-//! `dynamixel2` 0.9.1 frames, stuffs and checks CRCs; this layer uses its raw
-//! `write_instruction` + `read_status_response_deadline` rather than its convenience calls so
-//! that (a) one deadline covers a whole exchange, including every reply of a sync read — the
-//! caller is never held longer than `timeout`, whatever the servos do — and (b) its
-//! `bulk_read`, which sends a corrupted packet for two or more entries in 0.9.1, is never
-//! used. Sync read serves the feedback path instead.
+//! `dynamixel2` 0.9.1 frames and stuffs instructions (`write_instruction`); status packets
+//! are read from the port here and parsed by [`super::status`], because the crate's reader
+//! panics on a short LENGTH field and mis-removes stuffing (see there). One deadline covers
+//! a whole exchange, including every reply of a sync read — the caller is never held longer
+//! than `timeout`, whatever the servos do — and the crate's `bulk_read`, which sends a
+//! corrupted packet for two or more entries in 0.9.1, is never used. Sync read serves the
+//! feedback path instead.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -14,6 +15,7 @@ use std::time::{Duration, Instant};
 use dynamixel2::instructions::{instruction_id, packet_id};
 
 use super::error::{DxlError, StatusError};
+use super::status::{self, Scan, StatusPacketError};
 
 /// Counters of everything the link did and everything that went wrong.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -48,6 +50,11 @@ pub struct PingInfo {
 /// An open servo bus.
 pub struct Link {
     bus: dynamixel2::Bus<Vec<u8>, Vec<u8>>,
+    /// A second handle on the bus's port, for reading status packets (its read timeout is
+    /// its own).
+    reader: serial2::SerialPort,
+    /// Received bytes not yet used (a read can return more than one packet of a sync read).
+    rx: Vec<u8>,
     timeout: Duration,
     stats: LinkStats,
 }
@@ -77,8 +84,17 @@ impl Link {
             port: port.display().to_string(),
             source,
         })?;
+        let reader = bus
+            .serial_port()
+            .try_clone()
+            .map_err(|source| DxlError::Open {
+                port: port.display().to_string(),
+                source,
+            })?;
         Ok(Self {
             bus,
+            reader,
+            rx: Vec::with_capacity(BUFFER_BYTES),
             timeout,
             stats: LinkStats::default(),
         })
@@ -104,6 +120,8 @@ impl Link {
         op: &'static str,
     ) -> Result<(), DxlError> {
         self.stats.instructions += 1;
+        // write_instruction discards the kernel's input buffer; ours goes with it.
+        self.rx.clear();
         self.bus
             .write_instruction(id, instruction, params.len(), |buf| {
                 buf.copy_from_slice(params)
@@ -131,16 +149,21 @@ impl Link {
         op: &'static str,
     ) -> Result<Reply, DxlError> {
         let timeout_ms = self.timeout_ms();
-        let result = match self.bus.read_status_response_deadline(deadline) {
+        let result = match self.read_status(deadline) {
             Ok(p) => {
+                let code = p.error_code();
                 let reply = Reply {
-                    id: p.packet_id(),
+                    id: p.id,
                     alert: p.alert(),
-                    // dynamixel2 0.9.1 can leave a stuffing byte in (see `stuffing`).
-                    data: super::stuffing::repair_unstuffed(p.parameters())
-                        .unwrap_or_else(|| p.parameters().to_vec()),
+                    data: p.params,
                 };
-                if reply.id != id {
+                if code != 0 {
+                    Err(DxlError::Status {
+                        id,
+                        op,
+                        error: StatusError::from_code(code),
+                    })
+                } else if reply.id != id {
                     Err(DxlError::BadReply {
                         id,
                         op,
@@ -160,7 +183,21 @@ impl Link {
                     Ok(reply)
                 }
             }
-            Err(e) => Err(map_read_error(e, id, op, timeout_ms)),
+            Err(ReadFailure::TimedOut) => Err(DxlError::Timeout { id, op, timeout_ms }),
+            Err(ReadFailure::Io(source)) => Err(DxlError::Io { op, source }),
+            Err(ReadFailure::Packet(StatusPacketError::Crc { sent, computed })) => {
+                Err(DxlError::Crc {
+                    id,
+                    op,
+                    sent,
+                    computed,
+                })
+            }
+            Err(ReadFailure::Packet(e)) => Err(DxlError::BadReply {
+                id,
+                op,
+                detail: e.to_string(),
+            }),
         };
         match &result {
             Ok(r) => {
@@ -175,6 +212,48 @@ impl Link {
             Err(_) => self.stats.bad_replies += 1,
         }
         result
+    }
+
+    /// The next status packet on the bus, or why there is none before `deadline`.
+    fn read_status(&mut self, deadline: Instant) -> Result<status::StatusPacket, ReadFailure> {
+        let mut chunk = [0u8; 256];
+        loop {
+            match status::scan(&self.rx) {
+                Scan::Packet { packet, consumed } => {
+                    self.rx.drain(..consumed.min(self.rx.len()));
+                    return Ok(packet);
+                }
+                Scan::Refused { error, consumed } => {
+                    self.rx.drain(..consumed.min(self.rx.len()));
+                    return Err(ReadFailure::Packet(error));
+                }
+                Scan::NeedMore { discard } => {
+                    self.rx.drain(..discard.min(self.rx.len()));
+                }
+            }
+            let Some(left) = deadline.checked_duration_since(Instant::now()) else {
+                return Err(ReadFailure::TimedOut);
+            };
+            if left.is_zero() {
+                return Err(ReadFailure::TimedOut);
+            }
+            self.reader
+                .set_read_timeout(left)
+                .map_err(ReadFailure::Io)?;
+            match self.reader.read(&mut chunk) {
+                Ok(n) => self.rx.extend_from_slice(chunk.get(..n).unwrap_or(&[])),
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {
+                    return Err(ReadFailure::TimedOut);
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(ReadFailure::Io(e)),
+            }
+            // Noise without a header never grows the buffer past one packet.
+            if self.rx.len() > status::MAX_PACKET_LEN {
+                let cut = self.rx.len() - status::MAX_PACKET_LEN;
+                self.rx.drain(..cut);
+            }
+        }
     }
 
     fn transact(
@@ -326,33 +405,9 @@ fn short(id: u8, op: &'static str) -> DxlError {
     }
 }
 
-fn map_read_error(e: dynamixel2::ReadError, id: u8, op: &'static str, timeout_ms: u64) -> DxlError {
-    use dynamixel2::{InvalidMessage, ReadError};
-    match e {
-        ReadError::Io(source) if source.kind() == std::io::ErrorKind::TimedOut => {
-            DxlError::Timeout { id, op, timeout_ms }
-        }
-        ReadError::Io(source) => DxlError::Io { op, source },
-        ReadError::MotorError(m) => DxlError::Status {
-            id,
-            op,
-            error: StatusError::from_code(m.raw),
-        },
-        ReadError::InvalidMessage(InvalidMessage::InvalidChecksum(c)) => DxlError::Crc {
-            id,
-            op,
-            sent: c.message,
-            computed: c.computed,
-        },
-        ReadError::InvalidMessage(m) => DxlError::BadReply {
-            id,
-            op,
-            detail: format!("{m:?}"),
-        },
-        ReadError::BufferFull(b) => DxlError::BadReply {
-            id,
-            op,
-            detail: format!("reply of {} bytes overflows the buffer", b.required_size),
-        },
-    }
+/// Why no status packet was read.
+enum ReadFailure {
+    TimedOut,
+    Io(std::io::Error),
+    Packet(StatusPacketError),
 }

@@ -1,7 +1,8 @@
 //! Dynamixel XH430-W350-T arm on a U2D2 (Protocol 2.0 over USB serial).
 //!
 //! - [`xh430`]: control table addresses and units.
-//! - [`link`]: bounded, counted transactions on `dynamixel2` (sync read, never bulk read).
+//! - [`link`]: bounded, counted transactions (sync read, never bulk read).
+//! - [`status`]: status packets parsed from raw bytes (CRC, stuffing, typed errors).
 //! - [`joint`]: joint angle ↔ ticks with per-joint offset, direction and clamped limits.
 //! - [`arm`]: the two-servo arm: configure, torque, goals, feedback, errors, reboot, health.
 //! - [`ports`]: which serial ports exist and whether the FTDI latency timer is set to 1 ms.
@@ -13,7 +14,7 @@ pub mod error;
 pub mod joint;
 pub mod link;
 pub mod ports;
-mod stuffing;
+pub mod status;
 pub mod xh430;
 
 pub use arm::{Arm, ArmSettings, ArmState, ArmStats, GoalReport, JointState, ServoHealth};
