@@ -18,8 +18,8 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use mcap::read::{ChunkFlattener, Options};
 use mcap::records::Record;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use serde::de::DeserializeOwned;
 
 use super::channels::{
@@ -193,14 +193,18 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<FlightLogData, ReadError>
             reason,
         });
     }
-    let reader = ChunkFlattener::new_with_options(
-        bytes,
-        Options::IgnoreEndMagic | Options::ValidateChunkCrcs,
-    )
-    .map_err(|e| ReadError::NotMcap {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
+    // A chunk whose header claims an absurd uncompressed size would make the mcap crate
+    // reserve that much memory (and abort the process): read only the records before it.
+    let (bytes, oversized) = match oversized_chunk(bytes) {
+        Some((at, declared)) => (
+            bytes.get(..at).unwrap_or(bytes),
+            Some(format!(
+                "the chunk at byte {at} declares {declared} uncompressed bytes (more than the {MAX_CHUNK_UNCOMPRESSED} a reader accepts): corrupt"
+            )),
+        ),
+        None => (bytes, None),
+    };
+    let reader = Records::new(bytes);
 
     let mut d = FlightLogData::default();
     let mut library = String::new();
@@ -256,6 +260,9 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<FlightLogData, ReadError>
             _ => {}
         }
     }
+    if oversized.is_some() {
+        stop = oversized;
+    }
     let valid_bytes = readable_prefix(bytes);
 
     if d.meta.is_empty() {
@@ -288,6 +295,85 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<FlightLogData, ReadError>
         None => Completeness::Complete,
     });
     Ok(d)
+}
+
+/// Every record of an in-memory MCAP file, chunks unpacked and their CRCs checked: the
+/// mcap crate's `ChunkFlattener` loop, plus the record length limit it does not expose —
+/// without one, a corrupt length inside a compressed chunk makes the crate reserve that
+/// many bytes (8·10¹⁸ in a property test) and the allocation failure aborts the process.
+struct Records<'a> {
+    buf: &'a [u8],
+    reader: LinearReader,
+}
+
+impl<'a> Records<'a> {
+    fn new(buf: &'a [u8]) -> Self {
+        let limit = usize::try_from(MAX_CHUNK_UNCOMPRESSED).unwrap_or(usize::MAX);
+        Self {
+            buf,
+            reader: LinearReader::new_with_options(
+                LinearReaderOptions::default()
+                    .with_skip_end_magic(true)
+                    .with_validate_chunk_crcs(true)
+                    .with_record_length_limit(limit),
+            ),
+        }
+    }
+}
+
+impl<'a> Iterator for Records<'a> {
+    type Item = mcap::McapResult<Record<'a>>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while let Some(event) = self.reader.next_event() {
+            match event {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let len = need.min(self.buf.len());
+                    let (now, rest) = self.buf.split_at(len);
+                    self.reader.insert(len).copy_from_slice(now);
+                    self.reader.notify_read(len);
+                    self.buf = rest;
+                }
+                Ok(LinearReadEvent::Record { data, opcode }) => {
+                    return Some(mcap::parse_record(opcode, data).map(Record::into_owned));
+                }
+                Err(e) => return Some(Err(e)),
+            }
+        }
+        None
+    }
+}
+
+/// The largest uncompressed chunk the reader accepts. Osprey's writer closes a chunk at
+/// about 4 MiB (`LogOptions::chunk_size_bytes`); a header claiming more than this is corrupt.
+pub const MAX_CHUNK_UNCOMPRESSED: u64 = 256 << 20;
+
+/// The first top-level chunk record whose header declares more than
+/// [`MAX_CHUNK_UNCOMPRESSED`] bytes: (its offset, the declared size). Found by the property
+/// test `given_a_corrupted_log_then_reading_is_total` (a flipped byte in a chunk header
+/// asked for 8·10¹⁸ bytes, and the allocation failure aborted the process).
+fn oversized_chunk(bytes: &[u8]) -> Option<(usize, u64)> {
+    let u64_at = |i: usize| -> Option<u64> {
+        let b: [u8; 8] = bytes.get(i..i.checked_add(8)?)?.try_into().ok()?;
+        Some(u64::from_le_bytes(b))
+    };
+    let mut at = mcap::MAGIC.len();
+    loop {
+        let op = *bytes.get(at)?;
+        let len = usize::try_from(u64_at(at + 1)?).ok()?;
+        let body = at + 9;
+        if op == mcap::records::op::CHUNK {
+            // Chunk body: message start time, message end time, uncompressed size, …
+            let declared = u64_at(body.checked_add(16)?)?;
+            if declared > MAX_CHUNK_UNCOMPRESSED {
+                return Some((at, declared));
+            }
+        }
+        if op == mcap::records::op::FOOTER {
+            return None;
+        }
+        at = body.checked_add(len)?;
+    }
 }
 
 /// Length of the longest prefix made of whole top-level records (magic included): where a
