@@ -232,6 +232,12 @@ pub const FIELDS: &[Field] = &[
         "Let the GCS's setpoint and manual-control messages through to the autopilot (normally blocked).",
     ),
     f(
+        "autopilot.gcs_allow_commands",
+        "",
+        OneOf(&["true", "false"]),
+        "Let the GCS arm, take off, start a mission or select OFFBOARD / GUIDED_NOGPS (normally blocked; disarm, LAND, RTL always pass).",
+    ),
+    f(
         "autopilot.signing_key_file",
         "",
         Text,

@@ -169,6 +169,8 @@ pub struct AutopilotConfig {
     pub gcs: Option<String>,
     /// Let the GCS's setpoint / manual-control messages through to the autopilot.
     pub gcs_allow_setpoints: bool,
+    /// Let the GCS arm, take off, start a mission or select the external mode.
+    pub gcs_allow_commands: bool,
     /// MAVLink 2 signing key (32 raw bytes or 64 hex digits, mode 0600); unset = no signing.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub signing_key_file: Option<String>,
@@ -189,6 +191,7 @@ impl Default for AutopilotConfig {
             vision_rate_hz: 50.0,
             gcs: None,
             gcs_allow_setpoints: false,
+            gcs_allow_commands: false,
             signing_key_file: None,
             require_signing: false,
         }

@@ -131,6 +131,11 @@ pub struct FcConfig {
     pub signing: Option<FcSigning>,
     /// Arming needs a fresh vision pose (true, as under mocap with GPS off).
     pub require_vision_to_arm: bool,
+    /// The companion's (system, component) ids: SET_ATTITUDE_TARGET, ODOMETRY and
+    /// VISION_POSITION_ESTIMATE from anyone else are dropped and counted (a GCS or a rogue
+    /// node must not fly the vehicle or move its position estimate). Commands are accepted
+    /// from anyone, as the firmwares do (the GCS must be able to land). `None`: no filter.
+    pub companion: Option<(u8, u8)>,
     /// Delay between receiving a SET_ATTITUDE_TARGET and the inner loop using it, s (the
     /// serial link and the autopilot's scheduling; the fast SITL's `setpoint_latency_s`).
     pub setpoint_latency_s: f64,
@@ -148,6 +153,8 @@ impl FcConfig {
             heartbeat_period: Duration::from_secs(1),
             signing: None,
             require_vision_to_arm: true,
+            // Osprey's defaults: its own system id 1, MAV_COMP_ID_ONBOARD_COMPUTER.
+            companion: Some((1, 191)),
             setpoint_latency_s: 0.0,
         }
     }
@@ -156,6 +163,15 @@ impl FcConfig {
         self.params.push((name.to_string(), value));
         self
     }
+}
+
+/// What the emulator refused for security reasons.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FcSecurityCounts {
+    /// Setpoints and vision poses from ids other than [`FcConfig::companion`].
+    pub foreign_inputs: u64,
+    /// Frames dropped by signing (unsigned while required, bad signature, replayed).
+    pub signing_rejected: u64,
 }
 
 /// One frame the emulator received and decoded.
@@ -196,6 +212,7 @@ struct Observed {
     params: Params,
     datagrams: u64,
     frames_undecodable: u64,
+    security: FcSecurityCounts,
     peer: Option<SocketAddr>,
     /// SET_ATTITUDE_TARGET messages addressed to us (what [`FlightController::wait_for_setpoint`]
     /// counts).
@@ -288,6 +305,7 @@ impl FlightController {
                 params,
                 datagrams: 0,
                 frames_undecodable: 0,
+                security: FcSecurityCounts::default(),
                 peer: cfg.peer,
                 setpoints_rx: 0,
             }),
@@ -440,6 +458,10 @@ impl FlightController {
         lock(&self.shared.obs).params.get(name)
     }
 
+    pub fn security_counts(&self) -> FcSecurityCounts {
+        lock(&self.shared.obs).security
+    }
+
     /// Datagrams received and frames the crate's reader could not decode.
     pub fn datagram_counts(&self) -> (u64, u64) {
         let o = lock(&self.shared.obs);
@@ -487,13 +509,7 @@ fn receive_loop(sock: &UdpSocket, core: &Mutex<Emulator>, shared: &Shared, clock
             c.now_s = c.wall_s();
         }
         if let Some((n, from)) = got {
-            let new_peer = {
-                let mut o = lock(&shared.obs);
-                let changed = o.peer != Some(from);
-                o.peer = Some(from);
-                changed
-            };
-            c.on_datagram(buf.get(..n).unwrap_or(&[]));
+            let new_peer = c.on_datagram(buf.get(..n).unwrap_or(&[]), from);
             // Greet a new peer at once: on a simulated clock that stands still (a lockstep
             // world before its first step) the 1 Hz heartbeat would never come.
             if new_peer {
@@ -577,8 +593,29 @@ impl Emulator {
         (self.now_s * 1e3).clamp(0.0, f64::from(u32::MAX)) as u32
     }
 
-    fn on_datagram(&mut self, data: &[u8]) {
+    /// Handle one datagram from `from`. The sender becomes the peer (where replies and
+    /// streams go, like PX4's UDP link) once one of its frames is accepted — so a datagram
+    /// refused by signing cannot redirect the link. Returns whether the peer changed.
+    fn on_datagram(&mut self, data: &[u8], from: SocketAddr) -> bool {
         lock(&self.shared.obs).datagrams += 1;
+        let mut new_peer = false;
+        // The crate's signed reader skips refused frames silently: count the frames in the
+        // datagram without signing, then subtract the ones the signed reader delivers.
+        let framed = if self.signing.is_some() {
+            let mut plain = MavlinkReader::new(data);
+            let mut n = 0u64;
+            loop {
+                match plain.read_any_raw_message::<MavMessage>() {
+                    Ok(_) => n += 1,
+                    Err(::mavlink::error::MessageReadError::Io(_)) => break,
+                    Err(_) => {}
+                }
+            }
+            Some(n)
+        } else {
+            None
+        };
+        let mut delivered = 0u64;
         let mut reader = MavlinkReader::new(data);
         loop {
             let raw = reader.read_any_raw_message_signed::<MavMessage>(self.signing.as_ref());
@@ -590,6 +627,12 @@ impl Emulator {
                     continue;
                 }
             };
+            delivered += 1;
+            if delivered == 1 {
+                let mut o = lock(&self.shared.obs);
+                new_peer = o.peer != Some(from);
+                o.peer = Some(from);
+            }
             let (version, signed) = match &raw {
                 MAVLinkMessageRaw::V1(_) => (MavlinkVersion::V1, false),
                 MAVLinkMessageRaw::V2(r) => {
@@ -611,6 +654,19 @@ impl Emulator {
             lock(&self.shared.obs).received.push(rec);
             self.on_message(raw.system_id() as u8, raw.component_id(), msg);
         }
+        if let Some(n) = framed {
+            lock(&self.shared.obs).security.signing_rejected += n.saturating_sub(delivered);
+        }
+        new_peer
+    }
+
+    /// Whether a setpoint or vision pose from (sys, comp) may be used; counts it if not.
+    fn companion_input_ok(&self, sys: u8, comp: u8) -> bool {
+        let ok = self.cfg.companion.is_none_or(|c| c == (sys, comp));
+        if !ok {
+            lock(&self.shared.obs).security.foreign_inputs += 1;
+        }
+        ok
     }
 
     fn mode(&self) -> u32 {
@@ -666,7 +722,8 @@ impl Emulator {
         let now = self.now_s;
         match msg {
             MavMessage::SET_ATTITUDE_TARGET(d)
-                if self.for_us(d.target_system, d.target_component) =>
+                if self.for_us(d.target_system, d.target_component)
+                    && self.companion_input_ok(from_sys, from_comp) =>
             {
                 if self.setpoint_times.len() >= 16 {
                     self.setpoint_times.pop_front();
@@ -751,10 +808,12 @@ impl Emulator {
                     self.send_param(i);
                 }
             }
-            MavMessage::ODOMETRY(o) => {
+            MavMessage::ODOMETRY(o) if self.companion_input_ok(from_sys, from_comp) => {
                 self.on_vision(now, o.time_usec, Vector3::new(o.x, o.y, o.z).cast());
             }
-            MavMessage::VISION_POSITION_ESTIMATE(v) => {
+            MavMessage::VISION_POSITION_ESTIMATE(v)
+                if self.companion_input_ok(from_sys, from_comp) =>
+            {
                 self.on_vision(now, v.usec, Vector3::new(v.x, v.y, v.z).cast());
             }
             _ => {}

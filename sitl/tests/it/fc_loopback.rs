@@ -479,6 +479,8 @@ fn gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed() {
                 peer: gcs.local_addr().unwrap(),
             },
             allow_setpoints: allow,
+            allow_commands: false,
+            profile: AutopilotProfile::Px4,
         });
         let link = Link::open(opts).unwrap();
         link.wait_for_autopilot(T).unwrap();

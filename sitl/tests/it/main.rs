@@ -12,6 +12,7 @@ mod plant_model;
 mod plant_params;
 mod plant_payload;
 mod plant_wind;
+mod security;
 mod wire_policy;
 mod wire_sitl;
 mod world_lockstep;

@@ -131,6 +131,8 @@ impl LinkOptions {
             o.gcs = Some(GcsOptions {
                 endpoint: Endpoint::parse(gcs)?,
                 allow_setpoints: cfg.gcs_allow_setpoints,
+                allow_commands: cfg.gcs_allow_commands,
+                profile: cfg.profile,
             });
         }
         Ok(o)
@@ -208,6 +210,10 @@ pub struct LinkStats {
     pub rx_bytes: u64,
     pub rx_io_errors: u64,
     pub unexpected_sysid: u64,
+    /// Frames from the autopilot's system but another component (a camera, a gimbal, or a
+    /// spoofer): routed to the GCS, otherwise ignored — acks, parameters and telemetry count
+    /// only from `target_component`.
+    pub unexpected_component: u64,
     pub tx_frames: u64,
     pub tx_errors: u64,
     pub tx_no_peer: u64,
@@ -258,6 +264,7 @@ struct State {
     rx_bytes: u64,
     rx_io_errors: u64,
     unexpected_sysid: u64,
+    unexpected_component: u64,
     offboard_loss_s: Option<f64>,
     alive: bool,
 }
@@ -368,6 +375,7 @@ impl Link {
                 rx_bytes: 0,
                 rx_io_errors: 0,
                 unexpected_sysid: 0,
+                unexpected_component: 0,
                 offboard_loss_s: None,
                 alive: true,
             }),
@@ -452,6 +460,7 @@ impl Link {
             rx_bytes: st.rx_bytes,
             rx_io_errors: st.rx_io_errors,
             unexpected_sysid: st.unexpected_sysid,
+            unexpected_component: st.unexpected_component,
             tx_frames: c.frames.load(Ordering::Relaxed),
             tx_errors: c.errors.load(Ordering::Relaxed),
             tx_no_peer: c.no_peer.load(Ordering::Relaxed),
@@ -930,20 +939,22 @@ fn service(shared: Arc<Shared>, mut rx: RxHalf, mut parser: FrameParser) {
                 if !datagram {
                     continue;
                 }
-                if last_peer != Some(from) {
-                    lock(&shared.tx).sock.learn_peer(from);
-                    last_peer = Some(from);
-                }
                 let data = buf.get(..len).unwrap_or(&[]);
                 let mut handled = Vec::new();
                 parser.push_datagram(data, &mut |f, m| handled.push((owned(&f), m)));
-                absorb(&shared, &parser, len, handled);
+                // udpin answers whoever spoke last — but only a sender whose frames were
+                // accepted as the autopilot's (ids, signature): one stray or hostile datagram
+                // must not redirect the setpoint stream.
+                let learn = (last_peer != Some(from)).then_some(from);
+                if absorb(&shared, &parser, len, handled, learn) {
+                    last_peer = Some(from);
+                }
             }
             Ok(Received::Stream { len }) => {
                 let data = buf.get(..len).unwrap_or(&[]);
                 let mut handled = Vec::new();
                 parser.push_stream(data, &mut |f, m| handled.push((owned(&f), m)));
-                absorb(&shared, &parser, len, handled);
+                absorb(&shared, &parser, len, handled, None);
             }
             Err(_) => {
                 lock(&shared.state).rx_io_errors += 1;
@@ -991,14 +1002,18 @@ fn check_heartbeat_timeout(shared: &Shared, now: Instant) {
     }
 }
 
+/// Take in the frames of one read; `learn`: a new datagram sender, who becomes the udpin peer
+/// if one of its frames is accepted (returns whether it did).
 fn absorb(
     shared: &Shared,
     parser: &FrameParser,
     len: usize,
     frames: Vec<(OwnedFrame, MavMessage)>,
-) {
+    learn: Option<SocketAddr>,
+) -> bool {
     let now = Instant::now();
     let mut replies = Vec::new();
+    let mut accepted = false;
     {
         let mut st = lock(&shared.state);
         st.rx = parser.counts();
@@ -1019,15 +1034,30 @@ fn absorb(
             if let Some(r) = &shared.router {
                 r.to_gcs(&f.bytes);
             }
+            // 0 = MAV_COMP_ID_ALL: any component of the autopilot's system.
+            let comp = shared.opts.target_component;
+            if comp != 0 && f.compid != comp {
+                st.unexpected_component += 1;
+                continue;
+            }
+            accepted = true;
             *st.msg_counts.entry(f.msg_id).or_insert(0) += 1;
             handle(shared, &mut st, &f, msg, now, &mut replies);
         }
     }
+    let learned = match learn {
+        Some(from) if accepted => {
+            lock(&shared.tx).sock.learn_peer(from);
+            true
+        }
+        _ => false,
+    };
     shared.cond.notify_all();
     for m in replies {
         let mut tx = lock(&shared.tx);
         let _ = send_locked(shared, &mut tx, &m);
     }
+    learned
 }
 
 fn handle(

@@ -8,6 +8,11 @@
 //! RC_CHANNELS_OVERRIDE) are dropped and counted unless `allow_setpoints`, because two sources
 //! of setpoints would fight and PX4 takes any of them as the offboard keep-alive.
 //!
+//! Nor can it *start* a flight: arming, take-off, mission start and a switch into the
+//! companion's external mode (PX4 OFFBOARD, ArduPilot GUIDED_NOGPS), as COMMAND_LONG,
+//! COMMAND_INT or SET_MODE, are dropped and counted unless `allow_commands`. Disarming, LAND,
+//! RTL and every other mode change always pass: the GCS can always take over.
+//!
 //! Frames are forwarded byte for byte (sequence numbers and signatures intact). With signing
 //! required on the autopilot, the GCS must therefore sign with the same key; Osprey does not
 //! re-sign frames it did not make.
@@ -15,17 +20,35 @@
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use ::mavlink::dialects::ardupilotmega::MavMessage;
+use ::mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
 
 use super::endpoint::Endpoint;
 use super::frame::{FrameParser, RxCounts};
+use super::modes::{FlightMode, Mode};
 use super::transport::{self, Received, RxHalf, TransportError, TxHalf};
+use crate::config::AutopilotProfile;
 
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct GcsOptions {
     pub endpoint: Endpoint,
     /// Let the GCS's setpoint and manual-control messages through to the autopilot.
     pub allow_setpoints: bool,
+    /// Let the GCS arm, take off, start a mission or select the external mode.
+    pub allow_commands: bool,
+    /// Decodes the mode a SET_MODE / DO_SET_MODE asks for.
+    pub profile: AutopilotProfile,
+}
+
+impl GcsOptions {
+    /// A GCS route with both filters on (the configuration's defaults).
+    pub fn new(endpoint: Endpoint, profile: AutopilotProfile) -> Self {
+        Self {
+            endpoint,
+            allow_setpoints: false,
+            allow_commands: false,
+            profile,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -33,6 +56,7 @@ pub struct RouterStats {
     pub to_gcs: u64,
     pub from_gcs: u64,
     pub setpoints_blocked: u64,
+    pub commands_blocked: u64,
     pub send_errors: u64,
     pub gcs_rx: RxCounts,
 }
@@ -50,6 +74,75 @@ pub fn is_control_message(msg: &MavMessage) -> bool {
     )
 }
 
+/// The mode a DO_SET_MODE's (param1, param2, param3) select, as `custom_mode` on the wire
+/// (the inverse of [`super::modes::set_mode_params`]).
+fn requested_mode(profile: AutopilotProfile, param2: f32, param3: f32) -> Mode {
+    // Out-of-range and NaN floats saturate (`as`), which selects no real mode.
+    let custom_mode = match profile {
+        AutopilotProfile::Px4 => ((param2 as u8 as u32) << 16) | ((param3 as u8 as u32) << 24),
+        AutopilotProfile::Ardupilot => param2 as u32,
+    };
+    Mode {
+        profile,
+        custom_mode,
+    }
+}
+
+fn is_flight_command_id(profile: AutopilotProfile, cmd: MavCmd, p1: f32, p2: f32, p3: f32) -> bool {
+    match cmd {
+        // param1 = 1: arm (0 = disarm, which always passes).
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => p1 > 0.5,
+        MavCmd::MAV_CMD_NAV_TAKEOFF
+        | MavCmd::MAV_CMD_NAV_TAKEOFF_LOCAL
+        | MavCmd::MAV_CMD_MISSION_START => true,
+        MavCmd::MAV_CMD_DO_SET_MODE => {
+            requested_mode(profile, p2, p3).kind() == FlightMode::External
+        }
+        _ => false,
+    }
+}
+
+/// Commands that would start a flight or hand the vehicle to the companion's setpoints.
+#[allow(deprecated)] // SET_MODE: superseded, but QGroundControl and MAVProxy still send it.
+pub fn is_flight_command(profile: AutopilotProfile, msg: &MavMessage) -> bool {
+    match msg {
+        MavMessage::COMMAND_LONG(c) => {
+            is_flight_command_id(profile, c.command, c.param1, c.param2, c.param3)
+        }
+        MavMessage::COMMAND_INT(c) => {
+            is_flight_command_id(profile, c.command, c.param1, c.param2, c.param3)
+        }
+        MavMessage::SET_MODE(m) => {
+            Mode {
+                profile,
+                custom_mode: m.custom_mode,
+            }
+            .kind()
+                == FlightMode::External
+        }
+        _ => false,
+    }
+}
+
+/// What the router does with one frame from the GCS.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    Forward,
+    BlockSetpoint,
+    BlockCommand,
+}
+
+/// The GCS filter, on its own (pure: the router's loop and the tests call it).
+pub fn verdict(opts: &GcsOptions, msg: &MavMessage) -> Verdict {
+    if !opts.allow_setpoints && is_control_message(msg) {
+        Verdict::BlockSetpoint
+    } else if !opts.allow_commands && is_flight_command(opts.profile, msg) {
+        Verdict::BlockCommand
+    } else {
+        Verdict::Forward
+    }
+}
+
 pub struct Router {
     opts: GcsOptions,
     rx: Mutex<Option<RxHalf>>,
@@ -57,6 +150,7 @@ pub struct Router {
     to_gcs: AtomicU64,
     from_gcs: AtomicU64,
     blocked: AtomicU64,
+    commands_blocked: AtomicU64,
     send_errors: AtomicU64,
     gcs_rx: Mutex<RxCounts>,
 }
@@ -71,6 +165,7 @@ impl Router {
             to_gcs: AtomicU64::new(0),
             from_gcs: AtomicU64::new(0),
             blocked: AtomicU64::new(0),
+            commands_blocked: AtomicU64::new(0),
             send_errors: AtomicU64::new(0),
             gcs_rx: Mutex::new(RxCounts::default()),
         })
@@ -114,15 +209,19 @@ impl Router {
                     continue;
                 }
             };
-            let allow = self.opts.allow_setpoints;
-            let mut on_frame = |f: super::frame::FrameInfo<'_>, m: MavMessage| {
-                if !allow && is_control_message(&m) {
-                    self.blocked.fetch_add(1, Ordering::Relaxed);
-                } else {
-                    self.from_gcs.fetch_add(1, Ordering::Relaxed);
-                    forward(f.bytes);
-                }
-            };
+            let mut on_frame =
+                |f: super::frame::FrameInfo<'_>, m: MavMessage| match verdict(&self.opts, &m) {
+                    Verdict::BlockSetpoint => {
+                        self.blocked.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Verdict::BlockCommand => {
+                        self.commands_blocked.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Verdict::Forward => {
+                        self.from_gcs.fetch_add(1, Ordering::Relaxed);
+                        forward(f.bytes);
+                    }
+                };
             if datagram {
                 parser.push_datagram(data, &mut on_frame);
             } else {
@@ -137,6 +236,7 @@ impl Router {
             to_gcs: self.to_gcs.load(Ordering::Relaxed),
             from_gcs: self.from_gcs.load(Ordering::Relaxed),
             setpoints_blocked: self.blocked.load(Ordering::Relaxed),
+            commands_blocked: self.commands_blocked.load(Ordering::Relaxed),
             send_errors: self.send_errors.load(Ordering::Relaxed),
             gcs_rx: *self.gcs_rx.lock().unwrap_or_else(|p| p.into_inner()),
         }
