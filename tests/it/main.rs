@@ -19,6 +19,7 @@ mod mavlink_bad_input;
 mod mavlink_transports;
 mod natnet_captures;
 mod natnet_robustness;
+mod parser_props;
 mod sitl_fast;
 mod sitl_servo_plant;
 mod sitl_wire;
