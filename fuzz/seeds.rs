@@ -250,7 +250,10 @@ fn write_all() {
     let counts = [
         ("natnet", natnet(&root, &corpus.join("natnet"))),
         ("mavlink", mavlink(&corpus.join("mavlink"))),
-        ("dynamixel_status", dynamixel(&corpus.join("dynamixel_status"))),
+        (
+            "dynamixel_status",
+            dynamixel(&corpus.join("dynamixel_status")),
+        ),
         ("config_toml", config(&root, &corpus.join("config_toml"))),
         ("mcap_reader", mcap(&corpus.join("mcap_reader"))),
     ];

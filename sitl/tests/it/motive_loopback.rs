@@ -323,6 +323,38 @@ fn frames_from_another_host_are_ignored_and_counted() {
 }
 
 #[test]
+fn given_unicast_when_another_host_sends_frames_to_the_client_then_they_are_ignored_and_counted() {
+    // Unicast: Motive sends frames to the client's command socket, whose port a rogue on
+    // the network can learn too. Only `server_addr` (127.0.0.1) is believed.
+    let scfg = server_cfg(47910, Transport::Unicast);
+    let server = MotiveServer::bind(scfg.clone(), source).unwrap().spawn();
+    let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
+    let to = client.command_local_addr().unwrap();
+    let rogue = UdpSocket::bind("127.0.0.2:0").unwrap();
+    let mut frame = osprey::io::natnet::FrameOfData {
+        frame_number: 999_999,
+        ..Default::default()
+    };
+    frame.rigid_bodies.push(osprey::io::natnet::RigidBodyData {
+        id: 1,
+        quat_xyzw: [0.0, 0.0, 0.0, 1.0],
+        params: 1,
+        ..Default::default()
+    });
+    let mut bytes = Vec::new();
+    frame
+        .encode(&Default::default(), client.version(), &mut bytes)
+        .unwrap();
+    for _ in 0..20 {
+        rogue.send_to(&bytes, to).unwrap();
+    }
+    let got = frames(&mut client, 40);
+    server.stop().unwrap();
+    assert!(got.iter().all(|r| r.frame.frame_number != 999_999));
+    assert_eq!(client.counters().foreign_source, 20);
+}
+
+#[test]
 fn garbage_on_the_data_port_is_counted_and_the_stream_goes_on() {
     let scfg = server_cfg(47510, multicast(141));
     let group = Ipv4Addr::new(239, 255, 42, 141);
