@@ -334,6 +334,11 @@ impl<'a> Iterator for Records<'a> {
                     self.reader.notify_read(len);
                     self.buf = rest;
                 }
+                // Attachments are skipped unparsed: Osprey writes none, and mcap 0.26's
+                // parser slices `body[header_len..len - 4]` without a check, which panics on
+                // a short one (the `mcap_reader` fuzz target's first crash).
+                Ok(LinearReadEvent::Record { opcode, .. })
+                    if opcode == mcap::records::op::ATTACHMENT => {}
                 Ok(LinearReadEvent::Record { data, opcode }) => {
                     return Some(mcap::parse_record(opcode, data).map(Record::into_owned));
                 }
