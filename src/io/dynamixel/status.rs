@@ -282,14 +282,16 @@ mod tests {
                 ..
             }
         ));
-        // An instruction packet (ping) is not a status packet.
-        let mut ping = vec![0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x03, 0x00, 0x01];
-        let crc = crc16(&ping);
-        ping.extend_from_slice(&crc.to_le_bytes());
+        // An instruction packet (read 4 bytes at 132) is not a status packet.
+        let mut read = vec![
+            0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x07, 0x00, 0x02, 0x84, 0x00, 0x04, 0x00,
+        ];
+        let crc = crc16(&read);
+        read.extend_from_slice(&crc.to_le_bytes());
         assert_eq!(
-            scan(&ping),
+            scan(&read),
             Scan::Refused {
-                error: StatusPacketError::NotStatus { found: 1 },
+                error: StatusPacketError::NotStatus { found: 2 },
                 consumed: 1
             }
         );
