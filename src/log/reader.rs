@@ -199,7 +199,7 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<FlightLogData, ReadError>
         Some((at, declared)) => (
             bytes.get(..at).unwrap_or(bytes),
             Some(format!(
-                "the chunk at byte {at} declares {declared} uncompressed bytes (more than the {MAX_CHUNK_UNCOMPRESSED} a reader accepts): corrupt"
+                "the chunk at byte {at} is corrupt (it declares {declared} uncompressed bytes, the limit is {MAX_CHUNK_UNCOMPRESSED}, or its records overrun it)"
             )),
         ),
         None => (bytes, None),
@@ -370,7 +370,7 @@ fn oversized_chunk(bytes: &[u8]) -> Option<(usize, u64)> {
         if op == mcap::records::op::CHUNK {
             // Chunk body: message start time, message end time, uncompressed size, …
             let declared = u64_at(body.checked_add(16)?)?;
-            if declared > MAX_CHUNK_UNCOMPRESSED {
+            if declared > MAX_CHUNK_UNCOMPRESSED || !uncompressed_chunk_ok(bytes, body) {
                 return Some((at, declared));
             }
         }
@@ -379,6 +379,36 @@ fn oversized_chunk(bytes: &[u8]) -> Option<(usize, u64)> {
         }
         at = body.checked_add(len)?;
     }
+}
+
+/// An uncompressed chunk's records must end exactly where its data does: mcap 0.26 subtracts
+/// each record's length from what is left of the chunk without a check (an overflow panic,
+/// found by the `mcap_reader` fuzz target). Compressed chunks, and bodies too short to tell,
+/// pass (the reader reports those itself).
+fn uncompressed_chunk_ok(bytes: &[u8], body: usize) -> bool {
+    let u64_at = |i: usize| -> Option<u64> {
+        let b: [u8; 8] = bytes.get(i..i.checked_add(8)?)?.try_into().ok()?;
+        Some(u64::from_le_bytes(b))
+    };
+    let check = || -> Option<bool> {
+        let name_len_at = body.checked_add(28)?;
+        let b: [u8; 4] = bytes.get(name_len_at..name_len_at + 4)?.try_into().ok()?;
+        let name_len = usize::try_from(u32::from_le_bytes(b)).ok()?;
+        if name_len != 0 {
+            return Some(true);
+        }
+        let size_at = name_len_at + 4;
+        let size = usize::try_from(u64_at(size_at)?).ok()?;
+        let start = size_at + 8;
+        let end = start.checked_add(size)?;
+        let mut i = start;
+        while i < end {
+            let len = usize::try_from(u64_at(i + 1)?).ok()?;
+            i = i.checked_add(9)?.checked_add(len)?;
+        }
+        Some(i == end)
+    };
+    check().unwrap_or(true)
 }
 
 /// Length of the longest prefix made of whole top-level records (magic included): where a

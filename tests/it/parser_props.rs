@@ -406,3 +406,15 @@ fn given_the_fuzzers_short_attachment_record_then_reading_is_a_typed_outcome_not
     let e = read_bytes(&CRASH, Path::new("crash.mcap")).err().unwrap();
     assert!(e.to_string().contains("crash.mcap"), "{e}");
 }
+
+#[test]
+fn given_an_uncompressed_chunk_whose_records_overrun_it_then_reading_is_a_typed_outcome() {
+    // Regression: `mcap_reader` fuzz crash (a mutated Osprey log): mcap 0.26 subtracted a
+    // record's length from what was left of its uncompressed chunk without a check and
+    // panicked on the overflow. The reader now checks such chunks first and stops there.
+    let crash = include_bytes!("data/mcap-chunk-records-overrun.bin");
+    match read_bytes(crash, Path::new("crash.mcap")) {
+        Ok(d) => assert!(!d.is_complete(), "{}", d.describe()),
+        Err(e) => assert!(e.to_string().contains("crash.mcap"), "{e}"),
+    }
+}
