@@ -36,7 +36,9 @@ status=0
 for t in "${targets[@]}"; do
   mkdir -p "corpus/$t" "artifacts/$t"
   log="artifacts/$t/last-run.log"
+  # FUZZ_SEED: a fixed libFuzzer seed (CI), so a short run explores the same inputs each time.
   if "$bin/$t" -max_total_time="$secs" -print_final_stats=1 -rss_limit_mb=2048 -timeout=10 \
+      ${FUZZ_SEED:+-seed="$FUZZ_SEED"} \
       -artifact_prefix="artifacts/$t/" "corpus/$t" >"$log" 2>&1; then
     result=ok
   else
