@@ -23,6 +23,7 @@ mod mavlink_transports;
 mod natnet_captures;
 mod natnet_robustness;
 mod review;
+mod parser_props;
 mod sitl_fast;
 mod sitl_servo_plant;
 mod sitl_wire;

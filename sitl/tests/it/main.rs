@@ -14,6 +14,7 @@ mod plant_payload;
 mod plant_wind;
 mod wire_durability;
 mod wire_faults;
+mod security;
 mod wire_policy;
 mod wire_sitl;
 mod wire_soak;
