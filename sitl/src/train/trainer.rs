@@ -248,7 +248,14 @@ pub fn train(
                 l.w.set(&wt).map_err(DdpgError::from)?;
                 l.b.set(&bt).map_err(DdpgError::from)?;
             }
-            (ep, if cfg.select == Selection::Return { r.0 } else { r.1 })
+            (
+                ep,
+                if cfg.select == Selection::Return {
+                    r.0
+                } else {
+                    r.1
+                },
+            )
         }
         None => (cfg.episodes, f64::NAN),
     };
