@@ -128,6 +128,9 @@ pub fn scaling(kind: ObservationKind) -> Scaling {
     }
 }
 
+/// The best actor so far: episode, (score, tie-break) — higher is better — and its weights.
+type Best = (usize, (f64, f64), Vec<Vec<f32>>);
+
 /// Train; `progress` is called after every episode.
 pub fn train(
     cfg: &TrainConfig,
@@ -148,8 +151,8 @@ pub fn train(
             .map(|v| v.as_slice().to_vec())
             .map_err(|e| TrainError::Observation(e.to_string()))
     };
-    // (episode, selection score — higher is better, its return, weights)
-    let mut best: Option<(usize, (f64, f64), Vec<Vec<f32>>)> = None;
+    // (episode, selection score — higher is better — and the actor's weights)
+    let mut best: Option<Best> = None;
     let mut evals = Vec::new();
     let mut env_steps = 0u64;
     let mut amplitude = 1.0f64;
