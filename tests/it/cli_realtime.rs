@@ -27,13 +27,22 @@ fn given_no_permission_when_asked_for_realtime_priority_then_it_says_why_and_fli
     )
     .unwrap();
     let mission = Path::new(env!("CARGO_MANIFEST_DIR")).join("hw/missions/hover.toml");
+    // The child may run as `nobody`: it must be able to write its log (fly checks the log
+    // directory before anything else and refuses one it cannot write).
+    let flights = d.join("flights");
+    std::fs::create_dir_all(&flights).unwrap();
+    std::fs::set_permissions(
+        &flights,
+        std::os::unix::fs::PermissionsExt::from_mode(0o777),
+    )
+    .unwrap();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_osprey"));
     cmd.args(["fly", "--config"])
         .arg(&config)
         .arg("--mission")
         .arg(&mission)
         .arg("--log-dir")
-        .arg(d.join("flights"))
+        .arg(&flights)
         .args(["--no-arm", "--realtime-priority", "50"]);
     // SAFETY: only async-signal-safe calls (setrlimit, setgroups, setgid, setuid) between
     // fork and exec.

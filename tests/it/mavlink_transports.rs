@@ -181,5 +181,7 @@ fn heartbeat_is_1_hz_and_silence_is_reported_as_lost() {
     }
     assert_eq!(times.len(), 2, "two heartbeats in 2.1 s at 1 Hz");
     let gap = times[1].duration_since(times[0]).as_secs_f64();
-    assert!((0.95..1.05).contains(&gap), "heartbeat period {gap} s");
+    // Receive times: a heartbeat read late by a busy test machine (seen: 112 ms, CI at full
+    // load) shortens or stretches the gap; the 1 Hz schedule itself is what is checked.
+    assert!((0.75..1.25).contains(&gap), "heartbeat period {gap} s");
 }
