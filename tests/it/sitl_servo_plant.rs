@@ -197,7 +197,8 @@ fn in_zero_g_the_arm_follows_the_driver_and_the_body_pitches_against_it() {
 
     let start = Instant::now();
     let mut reads = Vec::new();
-    let mut worst_follow = [0.0f64; 2];
+    // (previous goal, when it was written, time of the read, what was read)
+    let mut follows = Vec::new();
     let mut previous_goal = trajectory(0.0);
     let mut previous_write = Instant::now();
     let mut peak_goal_eta1: f64 = 0.0;
@@ -212,13 +213,12 @@ fn in_zero_g_the_arm_follows_the_driver_and_the_body_pitches_against_it() {
         let t0 = Instant::now();
         let s = rig.arm.read_state().unwrap();
         let t1 = Instant::now();
-        // The goal moves at ≤ 0.7 rad/s: a cycle the loaded machine stretched lets the arm
-        // legitimately be that much further from the previous goal, so that part is not lag.
-        let moved = 0.7 * t1.duration_since(previous_write).as_secs_f64();
-        for j in 0..2 {
-            let lag = (s.joints[j].pos_rad - previous_goal[j]).abs() - moved;
-            worst_follow[j] = worst_follow[j].max(lag);
-        }
+        follows.push((
+            previous_goal,
+            previous_write,
+            t1,
+            [s.joints[0].pos_rad, s.joints[1].pos_rad],
+        ));
         previous_write = t0;
         reads.push((t0, t1, s.angles_rad()));
         previous_goal = goal;
@@ -228,11 +228,46 @@ fn in_zero_g_the_arm_follows_the_driver_and_the_body_pitches_against_it() {
     let rest = rig.arm.read_state().unwrap();
     let stats = rig.plant.stop().unwrap();
     let samples = rig.samples.lock().unwrap().clone();
+    // Lag behind the goal sent one cycle earlier, beyond what the goal itself moved (≤ 0.7
+    // rad/s) between that write and this read: a cycle the loaded machine stretched lets the
+    // arm legitimately be that much further away. Likewise the time the plant thread had not
+    // stepped for when the read came back (descheduled on a loaded machine): the servos
+    // report the last stepped state, and the arm did not move in that time.
+    //
+    // At t = 1 s the goal reverses. A servo doing +0.7 rad/s must decelerate and come back
+    // at the profile's 15 rad/s²: it reaches −0.7 rad/s after 2·0.7/15 = 93 ms, by when it
+    // is up to 2·0.7²/15 = 0.065 rad from a goal that reversed at once. Whether the loaded
+    // machine's timing shows that transient depends on where the cycles fall; reads in that
+    // window get that much more room, and none elsewhere.
+    let reversal_allowance = |read_at: Instant| {
+        let since = read_at.duration_since(start).as_secs_f64() - 1.0;
+        if (0.0..2.0 * 0.7 / 15.0 + 0.05).contains(&since) {
+            2.0 * 0.7 * 0.7 / 15.0
+        } else {
+            0.0
+        }
+    };
+    let mut worst_follow = [0.0f64; 2];
+    let mut worst_stall_s: f64 = 0.0;
+    for (goal, written, read_at, pos) in &follows {
+        let last_step = samples.partition_point(|s| s.at <= *read_at);
+        let stall_s = last_step
+            .checked_sub(1)
+            .map(|i| (read_at.duration_since(samples[i].at).as_secs_f64() - 1e-3).max(0.0))
+            .unwrap_or(0.0);
+        worst_stall_s = worst_stall_s.max(stall_s);
+        let moved = 0.7 * (read_at.duration_since(*written).as_secs_f64() + stall_s);
+        for j in 0..2 {
+            let lag = (pos[j] - goal[j]).abs() - moved - reversal_allowance(*read_at);
+            worst_follow[j] = worst_follow[j].max(lag);
+        }
+    }
     eprintln!(
-        "{} driver cycles, {} plant steps, {:.3} s of wall time dropped; follow error {worst_follow:?} rad",
+        "{} driver cycles, {} plant steps, {:.3} s of wall time dropped, longest plant stall at a read {:.1} ms; follow error {worst_follow:?} rad",
         reads.len(),
         stats.steps,
-        stats.dropped_s
+        stats.dropped_s,
+        1e3 * worst_stall_s
     );
 
     // The arm did the trajectory: it got near the peak and came back.
