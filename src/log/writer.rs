@@ -324,6 +324,10 @@ pub struct LogSummary {
     pub flushes: u64,
     pub flush_errors: u64,
     pub bytes: u64,
+    /// How the writer thread is scheduled (`osprey.end` key `writer_scheduling`): "normal",
+    /// "left SCHED_FIFO" (the process was real time; the writer is not, see
+    /// [`crate::runtime::sched`]), or why it could not leave.
+    pub writer_scheduling: String,
 }
 
 // The tick travels by value on purpose: the queue's slots are allocated once, and boxing it
@@ -546,6 +550,7 @@ impl FlightLog {
                 flushes: 1,
                 flush_errors: 0,
                 bytes: 0,
+                writer_scheduling: String::new(),
             },
         };
         let thread = std::thread::Builder::new()
@@ -614,6 +619,13 @@ struct Writer {
 
 impl Writer {
     fn run(mut self) -> LogSummary {
+        // Off real-time priority before any work: the writer's bursts must not hold a core
+        // that the control loop and the I/O threads share at equal FIFO priority.
+        self.summary.writer_scheduling = match crate::runtime::sched::leave_realtime() {
+            Ok(false) => "normal".into(),
+            Ok(true) => "left SCHED_FIFO".into(),
+            Err(e) => format!("stayed real time: {e}"),
+        };
         let mut last_flush = Instant::now();
         let mut run = BTreeMap::new();
         let mut msgs: Vec<(usize, Vec<u8>)> = Vec::with_capacity(CHANNELS.len());
@@ -718,6 +730,7 @@ impl Writer {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v.to_string()))
         .collect();
+        end.insert("writer_scheduling".into(), s.writer_scheduling.clone());
         for (k, v) in run {
             end.entry(k).or_insert(v);
         }

@@ -6,5 +6,6 @@ pub mod guards;
 pub mod mission;
 pub mod policy_goals;
 pub mod run;
+pub mod sched;
 pub mod tick;
 pub mod timing;

@@ -453,3 +453,46 @@ fn the_python_mcap_package_reads_the_log_and_counts_every_message() {
     assert_eq!(v["schemas"]["/events"], "foxglove.Log");
     assert_eq!(v["schemas"]["/control/errors"], "osprey.TrackingErrors");
 }
+
+/// Under `osprey fly --realtime-priority` every thread inherits SCHED_FIFO; the log writer's
+/// CPU bursts must not hold a core the control loop shares at equal priority (see
+/// `osprey::runtime::sched`). Given a FIFO thread that opens the log, when the writer starts,
+/// then the writer thread runs at SCHED_OTHER, and `osprey.end` says so.
+#[test]
+fn given_a_realtime_process_when_the_log_starts_then_its_writer_leaves_realtime() {
+    use osprey::runtime::sched;
+    let d = dir("sched");
+    let r = std::thread::spawn(move || -> Result<_, std::io::Error> {
+        sched::enter_fifo(5)?;
+        let path = d.join("rt.mcap");
+        let s = write_log(&path, 240, &LogOptions::default());
+        // The opening thread itself stays real time.
+        let mine = sched::current_policy().unwrap();
+        Ok((s, mine, path))
+    })
+    .join()
+    .unwrap();
+    let (summary, mine, path) = match r {
+        Ok(x) => x,
+        Err(e) => {
+            eprintln!("skipped: SCHED_FIFO not permitted here ({e})");
+            return;
+        }
+    };
+    assert_eq!(mine, libc::SCHED_FIFO);
+    assert_eq!(summary.writer_scheduling, "left SCHED_FIFO");
+    let data = reader::read_file(&path).unwrap();
+    let end = data.end.as_ref().unwrap();
+    assert_eq!(
+        end.get("writer_scheduling").map(String::as_str),
+        Some("left SCHED_FIFO")
+    );
+
+    // And a normal process's writer says it was normal.
+    let normal = write_log(
+        &dir("sched-normal").join("n.mcap"),
+        10,
+        &LogOptions::default(),
+    );
+    assert_eq!(normal.writer_scheduling, "normal");
+}

@@ -239,8 +239,15 @@ pub fn run(
             wall_latency: true,
             on_tick: Some(tick_tx),
             // Lockstep on a loaded machine: the world waits for the companion, and the
-            // companion for its servo cycle, so simulated time never outruns the bus.
-            arm_cycle_wait: opts.answer_bound,
+            // companion for its servo cycle, so simulated time never outruns the bus. In
+            // real time the flight value, as `osprey fly` runs: waiting up to the answer
+            // bound there held the control loop while a slow pty cycle finished (its kernel
+            // workers run at normal priority), and frames queued behind it — the 120 Hz
+            // loop's period error reached 100+ ms on a loaded machine (BENCHMARKS.md).
+            arm_cycle_wait: match opts.pacing {
+                Pacing::Lockstep => opts.answer_bound,
+                Pacing::Realtime => osprey::runtime::run::ARM_CYCLE_WAIT,
+            },
             keep_trace: opts.keep_trace,
         };
         let done = done.clone();
