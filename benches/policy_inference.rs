@@ -94,6 +94,7 @@ fn inference(c: &mut Criterion) {
                 joints: JointAngles::new(4.71 + wobble, 0.2),
                 joint_rates_rad_s: [0.0; 2],
                 target_xz_m: [0.15, -0.12],
+                joint_limits: p.spec().joint_limits.limits(),
             };
             let obs = Observation::build(ObservationKind::Paper, &arm, &state).expect("finite");
             black_box(p.act(black_box(&obs), [4.71, 0.0]).expect("inference"))

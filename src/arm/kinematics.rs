@@ -163,6 +163,105 @@ impl ArmGeometry {
     }
 }
 
+/// A joint-angle box: `min_rad[i] ≤ η_i ≤ max_rad[i]` (the servo limits a policy is trained
+/// with, `arm_policy.json`'s `joint_limits`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointLimits {
+    pub min_rad: [f64; 2],
+    pub max_rad: [f64; 2],
+}
+
+impl JointLimits {
+    pub fn clamp(&self, q: [f64; 2]) -> [f64; 2] {
+        [
+            q[0].clamp(self.min_rad[0], self.max_rad[0]),
+            q[1].clamp(self.min_rad[1], self.max_rad[1]),
+        ]
+    }
+
+    pub fn contains(&self, q: [f64; 2]) -> bool {
+        self.clamp(q) == q
+    }
+}
+
+impl ArmGeometry {
+    /// The IK solution the IK baseline sends and the `extended-ik` observation measures
+    /// against: of the two elbow branches, the one inside `limits` closest (|Δη₁| + |Δη₂|)
+    /// to `current_rad`. `None` if neither branch lies inside the limits or the target is
+    /// out of reach.
+    pub fn inverse_nearest(
+        &self,
+        target_xz_m: [f64; 2],
+        current_rad: [f64; 2],
+        limits: &JointLimits,
+    ) -> Option<JointAngles> {
+        let mut best: Option<(JointAngles, f64)> = None;
+        for branch in [ElbowBranch::Positive, ElbowBranch::Negative] {
+            let Ok(q) = self.inverse(target_xz_m[0], target_xz_m[1], branch) else {
+                continue;
+            };
+            if !limits.contains(q.to_array()) {
+                continue;
+            }
+            let d = l1_distance(q.to_array(), current_rad);
+            if best.is_none_or(|(_, b)| d < b) {
+                best = Some((q, d));
+            }
+        }
+        best.map(|(q, _)| q)
+    }
+
+    /// [`Self::inverse_nearest`] where it exists; otherwise the best the arm can do, so that
+    /// an observation exists for any finite target (a flight target can be out of reach):
+    /// the target pulled onto the reachable annulus along its direction from the shoulder
+    /// (straight down if it is on the shoulder), each branch's solution clamped to the
+    /// limits, the one nearest `current_rad`. `None` only for a non-finite input.
+    pub fn inverse_nearest_or_closest(
+        &self,
+        target_xz_m: [f64; 2],
+        current_rad: [f64; 2],
+        limits: &JointLimits,
+    ) -> Option<JointAngles> {
+        if !(target_xz_m
+            .iter()
+            .chain(&current_rad)
+            .all(|v| v.is_finite()))
+        {
+            return None;
+        }
+        if let Some(q) = self.inverse_nearest(target_xz_m, current_rad, limits) {
+            return Some(q);
+        }
+        let (min_m, max_m) = self.reach_m();
+        let r = target_xz_m[0].hypot(target_xz_m[1]);
+        let dir = if r > 1e-9 {
+            [target_xz_m[0] / r, target_xz_m[1] / r]
+        } else {
+            [0.0, -1.0]
+        };
+        // Just inside the annulus, so that rounding never makes it unreachable again.
+        let span = max_m - min_m;
+        let rr = r.clamp(min_m + 1e-6 * span, max_m - 1e-6 * span);
+        let p = [dir[0] * rr, dir[1] * rr];
+        let mut best: Option<(JointAngles, f64)> = None;
+        for branch in [ElbowBranch::Positive, ElbowBranch::Negative] {
+            let Ok(q) = self.inverse(p[0], p[1], branch) else {
+                continue;
+            };
+            let c = limits.clamp(q.to_array());
+            let d = l1_distance(c, current_rad);
+            if best.is_none_or(|(_, b)| d < b) {
+                best = Some((JointAngles::new(c[0], c[1]), d));
+            }
+        }
+        best.map(|(q, _)| q)
+    }
+}
+
+fn l1_distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).abs() + (a[1] - b[1]).abs()
+}
+
 /// η₁ into [π/2, 5π/2): the half-turn either side of hanging down (3π/2).
 pub fn wrap_shoulder(eta1_rad: f64) -> f64 {
     let lo = 0.5 * PI;
@@ -263,6 +362,65 @@ mod tests {
         assert!(
             (q.eta1_rad - 1.5 * PI).abs() < 1e-6 && q.eta2_rad.abs() < 1e-6,
             "{q:?}"
+        );
+    }
+
+    const LIMITS: JointLimits = JointLimits {
+        min_rad: [3.15, -2.6],
+        max_rad: [6.25, 2.6],
+    };
+
+    #[test]
+    fn given_two_branches_in_the_limits_then_the_nearest_to_the_joints_is_taken() {
+        let target = PAPER_ARM.forward(JointAngles::new(5.0, 0.8)).ee_xz_m;
+        let q = PAPER_ARM
+            .inverse_nearest(target, [5.1, 0.5], &LIMITS)
+            .unwrap();
+        assert!((q.eta1_rad - 5.0).abs() < 1e-9 && (q.eta2_rad - 0.8).abs() < 1e-9);
+        let mirror = PAPER_ARM
+            .inverse(target[0], target[1], ElbowBranch::Negative)
+            .unwrap();
+        let q = PAPER_ARM
+            .inverse_nearest(target, mirror.to_array(), &LIMITS)
+            .unwrap();
+        assert_eq!(q, mirror);
+        // Only one branch inside the limits: that one, wherever the joints are.
+        let narrow = JointLimits {
+            min_rad: [3.15, 0.0],
+            max_rad: [6.25, 2.6],
+        };
+        let q = PAPER_ARM
+            .inverse_nearest(target, mirror.to_array(), &narrow)
+            .unwrap();
+        assert!(q.eta2_rad > 0.0);
+        assert_eq!(
+            PAPER_ARM.inverse_nearest_or_closest(target, mirror.to_array(), &narrow),
+            Some(q)
+        );
+    }
+
+    #[test]
+    fn given_an_unreachable_target_then_the_closest_pose_in_the_limits_is_taken() {
+        // Too far: the arm stretched toward it.
+        assert_eq!(
+            PAPER_ARM.inverse_nearest([0.0, -0.5], [4.7, 0.0], &LIMITS),
+            None
+        );
+        let q = PAPER_ARM
+            .inverse_nearest_or_closest([0.0, -0.5], [4.7, 0.0], &LIMITS)
+            .unwrap();
+        let p = PAPER_ARM.forward(q).ee_xz_m;
+        assert!(p[0].abs() < 1e-4 && (p[1] + 0.235).abs() < 1e-4, "{p:?}");
+        // On the shoulder, and inside the hole the elbow limit leaves: finite, in the limits.
+        for t in [[0.0, 0.0], [0.0, -0.04]] {
+            let q = PAPER_ARM
+                .inverse_nearest_or_closest(t, [4.7, 0.0], &LIMITS)
+                .unwrap();
+            assert!(LIMITS.contains(q.to_array()), "{q:?}");
+        }
+        assert_eq!(
+            PAPER_ARM.inverse_nearest_or_closest([f64::NAN, 0.0], [4.7, 0.0], &LIMITS),
+            None
         );
     }
 

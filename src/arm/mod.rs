@@ -17,7 +17,7 @@ pub mod policy;
 pub mod shield;
 pub mod spec;
 
-pub use kinematics::{ArmGeometry, ArmPose, ElbowBranch, IkError, JointAngles};
+pub use kinematics::{ArmGeometry, ArmPose, ElbowBranch, IkError, JointAngles, JointLimits};
 pub use observation::{ArmState, Observation, ObservationError, ObservationKind};
 pub use policy::{ArmPolicy, PolicyError};
 pub use shield::{Fallback, Shield, ShieldLimits, ShieldOutput};

@@ -8,7 +8,15 @@
 //! [`ObservationKind::Extended`] appends what the paper's ξ leaves the policy to infer:
 //! the joint angles η₁, η₂, their rates η̇₁, η̇₂ and the pitch rate θ̇ (12 elements). Which
 //! one a model was trained on is recorded in its spec (`arm_policy.json`, `"paper"` |
-//! `"extended"`), so inference builds exactly the vector the trainer did.
+//! `"extended"` | `"extended-ik"`), so inference builds exactly the vector the trainer did.
+//!
+//! [`ObservationKind::ExtendedIk`] appends to the extended vector the joint-space error to
+//! the IK solution, `η_ik − η` (14 elements), where η_ik is
+//! [`ArmGeometry::inverse_nearest_or_closest`]: the elbow branch inside the policy's joint
+//! limits nearest the present joints — the branch the IK baseline picks. It removes the
+//! ambiguity the end-effector error leaves (two branches reach every target), which is where
+//! the extended policy's tail came from (README "Training the arm policy"). The flight code
+//! and the trainer both get it from this one function, with the spec's joint limits.
 //!
 //! The vector is a fixed-size `f32` array (no allocation on the flight path); every input
 //! is checked for finiteness first, so a NaN from a sensor becomes a typed error here rather
@@ -16,14 +24,16 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::kinematics::{ArmGeometry, JointAngles};
+use super::kinematics::{ArmGeometry, JointAngles, JointLimits};
 
 /// Length of the paper's ξ.
 pub const PAPER_LEN: usize = 7;
 /// Length of the extended observation: ξ + η₁, η₂, η̇₁, η̇₂, θ̇.
 pub const EXTENDED_LEN: usize = 12;
+/// Length of the extended observation with the IK joint error: + η₁,ik − η₁, η₂,ik − η₂.
+pub const EXTENDED_IK_LEN: usize = 14;
 /// The longest observation: the size of [`Observation`]'s storage.
-pub const MAX_LEN: usize = EXTENDED_LEN;
+pub const MAX_LEN: usize = EXTENDED_IK_LEN;
 
 /// Which observation vector a policy consumes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
@@ -34,6 +44,9 @@ pub enum ObservationKind {
     Paper,
     /// ξ + joint angles + joint rates + pitch rate (12 elements).
     Extended,
+    /// Extended + the joint error to the nearest IK solution (14 elements).
+    #[serde(rename = "extended-ik")]
+    ExtendedIk,
 }
 
 impl ObservationKind {
@@ -41,6 +54,7 @@ impl ObservationKind {
         match self {
             ObservationKind::Paper => PAPER_LEN,
             ObservationKind::Extended => EXTENDED_LEN,
+            ObservationKind::ExtendedIk => EXTENDED_IK_LEN,
         }
     }
 
@@ -51,7 +65,7 @@ impl ObservationKind {
 
     /// Element names, in order (for specs, logs and error messages).
     pub const fn names(self) -> &'static [&'static str] {
-        const NAMES: [&str; EXTENDED_LEN] = [
+        const NAMES: [&str; EXTENDED_IK_LEN] = [
             "pitch_rad",
             "elbow_x_m",
             "elbow_z_m",
@@ -64,18 +78,22 @@ impl ObservationKind {
             "eta1_rate_rad_s",
             "eta2_rate_rad_s",
             "pitch_rate_rad_s",
+            "eta1_ik_err_rad",
+            "eta2_ik_err_rad",
         ];
         match self {
             ObservationKind::Paper => NAMES.split_at(PAPER_LEN).0,
-            ObservationKind::Extended => &NAMES,
+            ObservationKind::Extended => NAMES.split_at(EXTENDED_LEN).0,
+            ObservationKind::ExtendedIk => &NAMES,
         }
     }
 
-    /// The serde word (`"paper"` | `"extended"`).
+    /// The serde word (`"paper"` | `"extended"` | `"extended-ik"`).
     pub const fn as_str(self) -> &'static str {
         match self {
             ObservationKind::Paper => "paper",
             ObservationKind::Extended => "extended",
+            ObservationKind::ExtendedIk => "extended-ik",
         }
     }
 }
@@ -99,6 +117,9 @@ pub struct ArmState {
     pub joint_rates_rad_s: [f64; 2],
     /// Target end-effector position (x_ed, z_ed), body x–z plane from the shoulder, m.
     pub target_xz_m: [f64; 2],
+    /// The joint limits the policy was trained with (its spec's `joint_limits`): the IK
+    /// solution of the `extended-ik` observation lies inside them.
+    pub joint_limits: JointLimits,
 }
 
 /// Why no observation could be built.
@@ -133,7 +154,16 @@ impl Observation {
         state: &ArmState,
     ) -> Result<Observation, ObservationError> {
         let pose = geometry.forward(state.joints);
-        let all: [f64; EXTENDED_LEN] = [
+        let q = state.joints.to_array();
+        // Only the `extended-ik` kind pays for the IK (and a non-finite input makes it NaN,
+        // caught below like any other element).
+        let ik_err = match kind {
+            ObservationKind::ExtendedIk => geometry
+                .inverse_nearest_or_closest(state.target_xz_m, q, &state.joint_limits)
+                .map_or([f64::NAN; 2], |ik| [ik.eta1_rad - q[0], ik.eta2_rad - q[1]]),
+            _ => [0.0; 2],
+        };
+        let all: [f64; EXTENDED_IK_LEN] = [
             state.pitch_rad,
             pose.elbow_xz_m[0],
             pose.elbow_xz_m[1],
@@ -146,6 +176,8 @@ impl Observation {
             state.joint_rates_rad_s[0],
             state.joint_rates_rad_s[1],
             state.pitch_rate_rad_s,
+            ik_err[0],
+            ik_err[1],
         ];
         let names = kind.names();
         let mut values = [0.0f32; MAX_LEN];
@@ -211,6 +243,10 @@ mod tests {
             joints: JointAngles::new(1.5 * std::f64::consts::PI, 0.0),
             joint_rates_rad_s: [0.3, -0.4],
             target_xz_m: [0.15, -0.12],
+            joint_limits: JointLimits {
+                min_rad: [3.15, -2.6],
+                max_rad: [6.25, 2.6],
+            },
         }
     }
 
@@ -293,6 +329,39 @@ mod tests {
     }
 
     #[test]
+    fn given_the_extended_ik_kind_then_the_joint_error_to_the_nearest_ik_branch_follows() {
+        let mut s = state();
+        let q_goal = JointAngles::new(4.2, 2.2);
+        s.target_xz_m = ARM.forward(q_goal).ee_xz_m;
+        s.joints = JointAngles::new(4.5, 1.0);
+        let ext = Observation::build(ObservationKind::Extended, &ARM, &s).unwrap();
+        let ik = Observation::build(ObservationKind::ExtendedIk, &ARM, &s).unwrap();
+        let v = ik.as_slice();
+        assert_eq!(v.len(), 14);
+        assert_eq!(&v[..12], ext.as_slice());
+        // The same function the IK baseline uses, and here the branch the joints are near.
+        let want = ARM
+            .inverse_nearest(s.target_xz_m, s.joints.to_array(), &s.joint_limits)
+            .unwrap();
+        assert!((want.eta2_rad - 2.2).abs() < 1e-9, "{want:?}");
+        assert!((f64::from(v[12]) - (4.2 - 4.5)).abs() < 1e-6, "{v:?}");
+        assert!((f64::from(v[13]) - (2.2 - 1.0)).abs() < 1e-6, "{v:?}");
+        // At the goal the error is zero.
+        s.joints = q_goal;
+        let v = *Observation::build(ObservationKind::ExtendedIk, &ARM, &s)
+            .unwrap()
+            .as_slice()
+            .last()
+            .unwrap();
+        assert!(v.abs() < 1e-6);
+        // An unreachable target still gives a finite observation (the closest pose).
+        s.target_xz_m = [0.0, -1.0];
+        assert!(Observation::build(ObservationKind::ExtendedIk, &ARM, &s).is_ok());
+        s.target_xz_m = [f64::NAN, -1.0];
+        assert!(Observation::build(ObservationKind::ExtendedIk, &ARM, &s).is_err());
+    }
+
+    #[test]
     fn kind_serialises_as_paper_or_extended() {
         assert_eq!(
             serde_json::to_string(&ObservationKind::Extended).unwrap(),
@@ -302,5 +371,9 @@ mod tests {
         assert_eq!(k, ObservationKind::Paper);
         assert!(serde_json::from_str::<ObservationKind>("\"other\"").is_err());
         assert_eq!(ObservationKind::Extended.names().len(), 12);
+        let k: ObservationKind = serde_json::from_str("\"extended-ik\"").unwrap();
+        assert_eq!(k, ObservationKind::ExtendedIk);
+        assert_eq!(k.as_str(), "extended-ik");
+        assert_eq!(k.names().len(), k.len());
     }
 }

@@ -154,6 +154,14 @@ impl JointLimitsSpec {
             max_rad: [arm.joint1.max_rad, arm.joint2.max_rad],
         }
     }
+
+    /// As the kinematics and the observation take them.
+    pub fn limits(&self) -> super::kinematics::JointLimits {
+        super::kinematics::JointLimits {
+            min_rad: self.min_rad,
+            max_rad: self.max_rad,
+        }
+    }
 }
 
 /// How the model was produced (`osprey train`).

@@ -1,5 +1,6 @@
-//! `osprey train [--episodes N] [--seed S] [--out models/arm_policy.onnx] [--obs paper|extended]
-//! [--beta B1,B2] [--action absolute|increment:R]`: train the DDPG arm policy in the
+//! `osprey train [--episodes N] [--seed S] [--out models/arm_policy.onnx]
+//! [--obs paper|extended|extended-ik] [--beta B1,B2] [--action absolute|increment:R]
+//! [--target-sampling joint|folded:P:MIN]`: train the DDPG arm policy in the
 //! simulator (`osprey_sitl::train`, needs `--features train`), export the actor to ONNX and
 //! write its spec (`arm_policy.json`: training command, seed, git revision, sha256,
 //! evaluation figures).
@@ -29,9 +30,11 @@ pub struct TrainArgs {
     /// Where to write the ONNX model (the spec goes beside it as .json).
     #[arg(long, default_value = "models/arm_policy.onnx")]
     pub out: PathBuf,
-    /// Observation: the paper's ξ or the extended vector (the shipped default: it beat ξ on
-    /// every evaluation figure, README "Training the arm policy").
-    #[arg(long, default_value = "extended", value_parser = ["paper", "extended"])]
+    /// Observation: the paper's ξ, the extended vector (ξ + joint angles and rates, pitch
+    /// rate), or `extended-ik` (extended + the joint error to the nearest IK solution; the
+    /// shipped default: the only one to meet every figure of issue #8, README "Training the
+    /// arm policy").
+    #[arg(long, default_value = "extended-ik", value_parser = ["paper", "extended", "extended-ik"])]
     pub obs: String,
     /// Reward gains β1,β2 of eq. (16) (the paper's -95,-50).
     #[arg(long, default_value = "-95,-50", allow_hyphen_values = true)]
@@ -45,6 +48,11 @@ pub struct TrainArgs {
     /// the arm policy").
     #[arg(long, default_value = "increment:0.2")]
     pub action: String,
+    /// How training draws targets: `joint` (joint angles uniform in the limits) or
+    /// `folded:P:MIN` (a share P with the elbow folded by at least MIN rad). The evaluation
+    /// always draws joint-uniform targets from its fixed seed.
+    #[arg(long, default_value = "joint")]
+    pub target_sampling: String,
     /// Which periodic evaluation's actor to export: `return` (highest mean eq.-16 return) or
     /// `final-error` (lowest mean final end-effector error).
     #[arg(long, default_value = "return")]
@@ -72,10 +80,10 @@ pub struct TrainArgs {
 #[cfg(feature = "train")]
 fn observation_kind(s: &str) -> osprey::arm::observation::ObservationKind {
     use osprey::arm::observation::ObservationKind;
-    if s == "extended" {
-        ObservationKind::Extended
-    } else {
-        ObservationKind::Paper
+    match s {
+        "extended" => ObservationKind::Extended,
+        "extended-ik" => ObservationKind::ExtendedIk,
+        _ => ObservationKind::Paper,
     }
 }
 
@@ -201,6 +209,10 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         .parse::<ActionMode>()
         .map_err(|e| anyhow::anyhow!("--action {}: {e}", args.action))?;
     cfg.env.beta_setpoint_per_rad = args.beta_setpoint;
+    cfg.env.target_sampling = args
+        .target_sampling
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--target-sampling {}: {e}", args.target_sampling))?;
     cfg.checkpoint_dir = args.checkpoints.clone();
     cfg.select = args
         .select
@@ -218,6 +230,12 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
     );
     if args.beta_setpoint != 0.0 {
         command.push_str(&format!(" --beta-setpoint {}", args.beta_setpoint));
+    }
+    if cfg.env.target_sampling != osprey_sitl::train::env::TargetSampling::Joint {
+        command.push_str(&format!(
+            " --target-sampling {}",
+            cfg.env.target_sampling.name()
+        ));
     }
     command.push_str(&format!(
         " --action {} --select {} --select-steps {}",

@@ -178,6 +178,7 @@ impl ArmGoalSource for PolicyGoals {
             joints: JointAngles::new(arm.present_rad[0], arm.present_rad[1]),
             joint_rates_rad_s: arm.present_vel_rad_s,
             target_xz_m: [rel.x, rel.z],
+            joint_limits: self.policy.spec().joint_limits.limits(),
         };
         let kind = self.policy.spec().observation.kind;
         let (obs, proposal) = match Observation::build(kind, &self.geometry, &state) {

@@ -97,7 +97,11 @@ fn given_an_exported_actor_when_run_by_onnx_runtime_then_it_equals_the_candle_fo
     use osprey_sitl::train::ddpg::{Agent, DdpgConfig};
     use osprey_sitl::train::trainer;
 
-    for kind in [ObservationKind::Paper, ObservationKind::Extended] {
+    for kind in [
+        ObservationKind::Paper,
+        ObservationKind::Extended,
+        ObservationKind::ExtendedIk,
+    ] {
         let scaling = trainer::scaling(kind);
         let agent = Agent::new(DdpgConfig::default(), scaling.clone(), 42).unwrap();
         let bytes = export_mlp("obs", "action", &trainer::actor_layers(&agent).unwrap()).unwrap();

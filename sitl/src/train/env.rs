@@ -30,7 +30,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use osprey::arm::observation::{ArmState, Observation, ObservationError, ObservationKind};
-use osprey::arm::{ArmGeometry, ElbowBranch, JointAngles};
+use osprey::arm::{ArmGeometry, JointAngles, JointLimits};
 use osprey::config::Config;
 use osprey::control::position::{PositionLaw, PositionSetpoint};
 use osprey::estimate::{Estimate, EstimatorConfig, MocapEstimator, MocapSample};
@@ -68,6 +68,54 @@ pub enum StartPose {
     Random,
 }
 
+/// How training draws an episode's target. The evaluation always draws with
+/// [`sample_target`] (joint-uniform), so figures stay comparable across training choices.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum TargetSampling {
+    /// [`sample_target`]: joint angles uniform within the limits.
+    #[default]
+    Joint,
+    /// With probability `prob`, a target needing the elbow folded by at least `min_rad`
+    /// (|η₂| uniform in [min_rad, the elbow limit]); otherwise as [`TargetSampling::Joint`].
+    /// The folded near-shoulder targets are where the extended policy's tail was.
+    #[serde(rename_all = "snake_case")]
+    Folded { prob: f64, min_rad: f64 },
+}
+
+impl TargetSampling {
+    pub fn name(&self) -> String {
+        match self {
+            TargetSampling::Joint => "joint".into(),
+            TargetSampling::Folded { prob, min_rad } => format!("folded:{prob}:{min_rad}"),
+        }
+    }
+}
+
+impl std::str::FromStr for TargetSampling {
+    type Err = String;
+    /// `joint` or `folded:PROB:MIN_RAD`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "joint" {
+            return Ok(TargetSampling::Joint);
+        }
+        if let Some(rest) = s.strip_prefix("folded:") {
+            let mut it = rest.split(':').map(str::parse::<f64>);
+            if let (Some(Ok(prob)), Some(Ok(min_rad)), None) = (it.next(), it.next(), it.next()) {
+                if (0.0..=1.0).contains(&prob) && min_rad.is_finite() && min_rad >= 0.0 {
+                    return Ok(TargetSampling::Folded { prob, min_rad });
+                }
+            }
+            return Err(format!(
+                "`{s}`: folded:PROB:MIN_RAD takes a probability in [0, 1] and an angle ≥ 0 rad"
+            ));
+        }
+        Err(format!(
+            "unknown target sampling `{s}` (joint, folded:PROB:MIN_RAD)"
+        ))
+    }
+}
+
 /// Everything that defines the environment (recorded in the model's JSON).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -97,6 +145,9 @@ pub struct EnvConfig {
     /// the frame and rotors), m; and at least this far from the shoulder.
     pub target_max_z_m: f64,
     pub target_min_reach_m: f64,
+    /// How training draws targets (never the evaluation's).
+    #[serde(default)]
+    pub target_sampling: TargetSampling,
     pub profile_velocity_rad_s: f64,
     pub profile_accel_rad_s2: f64,
     pub mocap: MocapSpec,
@@ -121,6 +172,7 @@ impl Default for EnvConfig {
             joint2_rad: [arm.joint2.min_rad, arm.joint2.max_rad],
             target_max_z_m: -0.05,
             target_min_reach_m: 0.06,
+            target_sampling: TargetSampling::Joint,
             profile_velocity_rad_s: arm.profile_velocity_rad_s,
             profile_accel_rad_s2: arm.profile_accel_rad_s2,
             mocap: MocapSpec::default(),
@@ -196,6 +248,18 @@ impl EnvConfig {
                 "0 ≤ min ≤ max",
             );
         }
+        if let TargetSampling::Folded { prob, min_rad } = self.target_sampling {
+            if !((0.0..=1.0).contains(&prob)
+                && min_rad >= 0.0
+                && min_rad < self.joint2_rad[1].max(-self.joint2_rad[0]))
+            {
+                return bad(
+                    "target_sampling",
+                    self.target_sampling.name(),
+                    "folded: prob in [0, 1], 0 ≤ min_rad < the elbow's limit",
+                );
+            }
+        }
         if !(self.warmup_s >= 0.0 && self.settle_s >= 0.0) {
             return bad(
                 "warmup_s/settle_s",
@@ -204,6 +268,13 @@ impl EnvConfig {
             );
         }
         Ok(())
+    }
+
+    pub fn joint_limits(&self) -> JointLimits {
+        JointLimits {
+            min_rad: [self.joint1_rad[0], self.joint2_rad[0]],
+            max_rad: [self.joint1_rad[1], self.joint2_rad[1]],
+        }
     }
 
     /// Bound a set-point to the joint limits.
@@ -233,6 +304,9 @@ pub struct ArmObservation {
     pub target_xz_m: [f64; 2],
     /// The joint set-points the servos are holding now.
     pub setpoint_rad: [f64; 2],
+    /// The joint limits (the model's spec records them; the `extended-ik` observation's IK
+    /// solution lies inside them).
+    pub joint_limits: JointLimits,
 }
 
 impl ArmObservation {
@@ -252,6 +326,7 @@ impl ArmObservation {
                 joints: JointAngles::new(self.eta_rad[0], self.eta_rad[1]),
                 joint_rates_rad_s: self.eta_rate_rad_s,
                 target_xz_m: self.target_xz_m,
+                joint_limits: self.joint_limits,
             },
         )
     }
@@ -309,33 +384,55 @@ pub fn sample_target(cfg: &EnvConfig, geom: &ArmGeometry, rng: &mut Rng) -> ([f6
     }
 }
 
+/// A training target as `cfg.target_sampling` says (the evaluation uses [`sample_target`]).
+pub fn sample_training_target(
+    cfg: &EnvConfig,
+    geom: &ArmGeometry,
+    rng: &mut Rng,
+) -> ([f64; 2], [f64; 2]) {
+    let TargetSampling::Folded { prob, min_rad } = cfg.target_sampling else {
+        return sample_target(cfg, geom, rng);
+    };
+    if rng.uniform() >= prob {
+        return sample_target(cfg, geom, rng);
+    }
+    loop {
+        let q1 = lerp(cfg.joint1_rad, rng.uniform());
+        let mag = lerp(
+            [min_rad, cfg.joint2_rad[1].max(-cfg.joint2_rad[0])],
+            rng.uniform(),
+        );
+        let q2 = if rng.uniform() < 0.5 { mag } else { -mag };
+        let q = [q1, q2];
+        if cfg.clamp_joints(q) != q {
+            continue;
+        }
+        let p = geom.forward(JointAngles::new(q[0], q[1]));
+        let r = p.ee_xz_m[0].hypot(p.ee_xz_m[1]);
+        if p.elbow_xz_m[1] <= 0.0
+            && p.ee_xz_m[1] <= cfg.target_max_z_m
+            && r >= cfg.target_min_reach_m
+        {
+            return (p.ee_xz_m, q);
+        }
+    }
+}
+
 fn lerp(r: [f64; 2], u: f64) -> f64 {
     r[0] + u * (r[1] - r[0])
 }
 
 /// The IK solution the baseline sends: of the two elbow branches, the one inside the joint
-/// limits closest to the current joint angles.
+/// limits closest to the current joint angles (`ArmGeometry::inverse_nearest`, the function
+/// the `extended-ik` observation uses too).
 pub fn ik_setpoint(
     cfg: &EnvConfig,
     geom: &ArmGeometry,
     target_xz_m: [f64; 2],
     current_rad: [f64; 2],
 ) -> Option<[f64; 2]> {
-    let mut best: Option<([f64; 2], f64)> = None;
-    for branch in [ElbowBranch::Positive, ElbowBranch::Negative] {
-        let Ok(q) = geom.inverse(target_xz_m[0], target_xz_m[1], branch) else {
-            continue;
-        };
-        let q = q.to_array();
-        if cfg.clamp_joints(q) != q {
-            continue;
-        }
-        let d = (q[0] - current_rad[0]).abs() + (q[1] - current_rad[1]).abs();
-        if best.is_none_or(|(_, b)| d < b) {
-            best = Some((q, d));
-        }
-    }
-    best.map(|(q, _)| q)
+    geom.inverse_nearest(target_xz_m, current_rad, &cfg.joint_limits())
+        .map(JointAngles::to_array)
 }
 
 /// The closed loop of [`crate::fast::run`] (mocap → estimator → position law → autopilot →
@@ -669,7 +766,7 @@ impl ArmEnv {
 
     /// Start an episode with a random target (and payload / start pose as configured).
     pub fn reset(&mut self) -> Result<ArmObservation, EnvError> {
-        let (target, _) = sample_target(&self.cfg, &self.geom, &mut self.rng);
+        let (target, _) = sample_training_target(&self.cfg, &self.geom, &mut self.rng);
         self.reset_to(target)
     }
 
@@ -835,6 +932,7 @@ impl ArmEnv {
             ee_xz_m: pose.ee_xz_m,
             target_xz_m: self.target_xz_m,
             setpoint_rad: self.setpoint_rad,
+            joint_limits: self.cfg.joint_limits(),
         }
     }
 
@@ -967,6 +1065,48 @@ mod tests {
             let p = geom.forward(JointAngles::new(ik[0], ik[1])).ee_xz_m;
             assert!((p[0] - t[0]).hypot(p[1] - t[1]) < 1e-9);
         }
+    }
+
+    #[test]
+    fn given_folded_sampling_then_that_share_of_targets_needs_the_elbow_folded() {
+        let cfg = EnvConfig {
+            target_sampling: "folded:0.5:1.5".parse().unwrap(),
+            ..EnvConfig::default()
+        };
+        cfg.validate().unwrap();
+        let geom = ArmGeometry::new(0.135, 0.105);
+        let mut rng = Rng::new(4);
+        let n = 2000;
+        let mut folded = 0;
+        for _ in 0..n {
+            let (t, q) = sample_training_target(&cfg, &geom, &mut rng);
+            assert_eq!(cfg.clamp_joints(q), q);
+            assert!(t[1] <= cfg.target_max_z_m);
+            folded += usize::from(q[1].abs() >= 1.5);
+        }
+        // Half drawn folded, plus the joint-uniform draws that happen to be.
+        let joint_share = {
+            let mut rng = Rng::new(5);
+            (0..n)
+                .filter(|_| sample_target(&EnvConfig::default(), &geom, &mut rng).1[1].abs() >= 1.5)
+                .count() as f64
+                / n as f64
+        };
+        let share = folded as f64 / n as f64;
+        let want = 0.5 + 0.5 * joint_share;
+        assert!((share - want).abs() < 0.05, "{share} vs {want}");
+        // The default draws exactly as the evaluation does.
+        let (mut a, mut b) = (Rng::new(9), Rng::new(9));
+        let d = EnvConfig::default();
+        for _ in 0..50 {
+            assert_eq!(
+                sample_training_target(&d, &geom, &mut a),
+                sample_target(&d, &geom, &mut b)
+            );
+        }
+        assert!("folded:1.5:1".parse::<TargetSampling>().is_err());
+        assert!("folded:0.3".parse::<TargetSampling>().is_err());
+        assert_eq!("joint".parse::<TargetSampling>(), Ok(TargetSampling::Joint));
     }
 
     const ARM_DOWN: f64 = crate::plant::ARM_DOWN_RAD;

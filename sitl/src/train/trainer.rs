@@ -111,15 +111,17 @@ pub struct Trained {
 /// The observation normalisation: fixed from the physical ranges (so a model's spec does not
 /// depend on what one run happened to see). Offsets centre the hanging arm's workspace.
 pub fn scaling(kind: ObservationKind) -> Scaling {
-    // θ, x1, z1, xe, ze, xed, zed, η1, η2, η̇1, η̇2, θ̇
+    // θ, x1, z1, xe, ze, xed, zed, η1, η2, η̇1, η̇2, θ̇, Δη1,ik, Δη2,ik
     let offset = [
-        0.0, 0.0, -0.08, 0.0, -0.12, 0.0, -0.12, 4.7, 0.0, 0.0, 0.0, 0.0,
+        0.0, 0.0, -0.08, 0.0, -0.12, 0.0, -0.12, 4.7, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
     ];
     // θ at 0.1 rad, not its typical 0.01: with θ scaled to unit size the first paper-config
     // run (400 episodes) learned a set-point that chased the pitch it caused (policy pitch RMS
     // 6× the IK baseline's); a weaker pitch input keeps that loop's gain down.
+    // The IK joint error at 0.5 rad: the last centimetres of a reach are a few hundredths
+    // of a radian of it, and the actor has to resolve them.
     let scale = [
-        0.1, 0.135, 0.07, 0.24, 0.12, 0.24, 0.12, 1.55, 2.6, 2.0, 2.0, 0.2,
+        0.1, 0.135, 0.07, 0.24, 0.12, 0.24, 0.12, 1.55, 2.6, 2.0, 2.0, 0.2, 0.5, 0.5,
     ];
     let n = kind.len();
     Scaling {
