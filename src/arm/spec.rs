@@ -2,7 +2,7 @@
 //! correctly and to know where it came from.
 //!
 //! - the ONNX graph's input/output names and shapes (`-1` = a dynamic batch dimension);
-//! - the observation kind (paper ξ or extended, [`super::observation`]) and its
+//! - the observation kind (paper ξ, extended or extended-ik, [`super::observation`]) and its
 //!   per-element normalisation `n_i = (ξ_i − offset_i) / scale_i`;
 //! - the action mapping ([`ActionMode`]): the actor's output `a ∈ [−1, 1]²` (tanh) becomes
 //!   the joint set-point `η_d = mid + half_range · a`, rad, within the joint limits (the

@@ -16,8 +16,14 @@ fn osprey(args: &[&str]) -> Output {
 
 const MODEL: &str = "models/arm_policy.onnx";
 
-/// `osprey train --eval models/arm_policy.onnx --json` (100 targets, 500 steps each).
+/// `osprey train --eval models/arm_policy.onnx --json` (100 targets, 500 steps each), run
+/// once for the tests that read it.
 fn shipped_eval() -> Option<Value> {
+    static EVAL: std::sync::OnceLock<Option<Value>> = std::sync::OnceLock::new();
+    EVAL.get_or_init(run_shipped_eval).clone()
+}
+
+fn run_shipped_eval() -> Option<Value> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     if !root.join(MODEL).exists() {
         eprintln!("skipped: no {MODEL}");
@@ -61,7 +67,6 @@ fn given_the_shipped_model_when_evaluated_then_it_reproduces_the_figures_its_spe
 }
 
 #[test]
-#[ignore = "the shipped policy's p95 end-effector error is 2.75 cm, over issue #8's 2 cm (README, Training the arm policy)"]
 fn given_the_shipped_model_when_evaluated_then_its_p95_error_is_within_2_cm() {
     let Some(r) = shipped_eval() else { return };
     assert!(r["ee_err_p95_m"].as_f64().unwrap() <= 0.02, "{r}");

@@ -235,9 +235,10 @@ fn given_the_shipped_policy_in_wire_mode_when_reaching_then_the_end_effector_get
         o[4],
         log.policy.len()
     );
-    // Measured with the shipped model (extended ξ, increment:0.2, 300 episodes): 0.0169 m
-    // (the earlier absolute-action model: 0.028–0.031 m); its own evaluation (no shield, no
-    // pty, no wire) reports a 0.0087 m median.
+    // Measured with the shipped model (extended-ik, increment:0.2, 300 episodes): 0.0140 m
+    // after the 7 s of reach this flight leaves it, at 0.2 rad/s (the extended model before
+    // it: 0.0169 m; the absolute-action one: 0.028–0.031 m); its own evaluation (25 s per
+    // reach, no shield, no pty, no wire) reports a 0.0019 m median.
     assert!(err < 0.05, "end-effector error {err} m");
     assert_eq!(shielded, 0);
     let _ = std::fs::remove_dir_all(&d);
