@@ -552,4 +552,53 @@ task = "reach"
         assert!(run.obs.is_none() && run.fallback.is_some());
         assert_eq!(step2.goal_rad, step.goal_rad);
     }
+    #[test]
+    fn given_an_extended_ik_policy_then_track_feeds_it_the_joint_error_to_the_specs_ik() {
+        let layers = onnx::tests::random_mlp(&[14, 8, 2], 9);
+        let bytes = onnx::export_mlp("obs", "action", &layers).unwrap();
+        let mut spec = example(sha256_hex(&bytes));
+        spec.input.shape = vec![-1, 14];
+        spec.observation.kind = crate::arm::ObservationKind::ExtendedIk;
+        spec.observation.offset = vec![0.0; 14];
+        spec.observation.scale = vec![1.0; 14];
+        let limits = spec.joint_limits.limits();
+        let cfg = Config::default();
+        let policy = ArmPolicy::from_bytes(&bytes, spec, Path::new("ik.onnx")).unwrap();
+        let mut g = PolicyGoals::new(policy, &cfg).unwrap();
+        let arm = ArmSense {
+            pitch_rad: 0.0,
+            pitch_rate_rad_s: 0.0,
+            present_rad: [4.8, 0.2],
+            present_vel_rad_s: [0.0; 2],
+        };
+        let target = Vector3::new(0.12, 0.0, -0.2);
+        let run = g
+            .track(Stamp::from_secs_f64(1.0), &target, &arm)
+            .policy
+            .unwrap();
+        assert!(matches!(run.outcome, PolicyOutcome::Action(_)), "{run:?}");
+        let obs = run.obs.unwrap();
+        let v = obs.as_slice();
+        assert_eq!(v.len(), 14);
+        // The target from the shoulder, the nearest in-limit branch: what training computed.
+        let rel = target - g.shoulder_b_m;
+        let ik = g
+            .geometry
+            .inverse_nearest_or_closest([rel.x, rel.z], arm.present_rad, &limits)
+            .unwrap();
+        let p = g.geometry.forward(ik).ee_xz_m;
+        assert!((p[0] - rel.x).hypot(p[1] - rel.z) < 1e-9, "reachable: {p:?}");
+        assert!(limits.contains(ik.to_array()));
+        let want = [ik.eta1_rad - 4.8, ik.eta2_rad - 0.2];
+        for k in 0..2 {
+            assert!(
+                (f64::from(v[12 + k]) - want[k]).abs() < 1e-6,
+                "{v:?} vs {want:?}"
+            );
+        }
+        assert!(
+            want.iter().any(|d| d.abs() > 0.05),
+            "a reach still to do: {want:?}"
+        );
+    }
 }
