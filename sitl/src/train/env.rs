@@ -16,7 +16,9 @@
 //!   of eq. 1's z-x-y angles). The observation uses what the companion has in flight instead:
 //!   θ from the mocap estimate, the arm from the joint angles.
 //! * **Episodes** of 500 steps (paper Sec. IV-A). A random reachable target per episode
-//!   ([`sample_target`]); optionally a random payload and a random start pose.
+//!   ([`sample_training_target`]: joint-uniform as [`sample_target`], which the evaluation
+//!   always uses, or with a share of folded-elbow targets); optionally a random payload and a
+//!   random start pose.
 //! * **Reset without take-off.** The vehicle is put in the air at ζd, level, and flown for
 //!   `warmup_s` (the paper hovers 160 s before training the arm) with the arm hanging until
 //!   the mass estimate and the inner loop's integrators have settled; that state is kept and
@@ -310,7 +312,8 @@ pub struct ArmObservation {
 }
 
 impl ArmObservation {
-    /// The policy's input vector (`osprey::arm::observation`: the paper's ξ or extended),
+    /// The policy's input vector (`osprey::arm::observation`: the paper's ξ, extended or
+    /// extended-ik),
     /// built exactly as the flight code builds it.
     pub fn vector(
         &self,
