@@ -587,7 +587,10 @@ task = "reach"
             .inverse_nearest_or_closest([rel.x, rel.z], arm.present_rad, &limits)
             .unwrap();
         let p = g.geometry.forward(ik).ee_xz_m;
-        assert!((p[0] - rel.x).hypot(p[1] - rel.z) < 1e-9, "reachable: {p:?}");
+        assert!(
+            (p[0] - rel.x).hypot(p[1] - rel.z) < 1e-9,
+            "reachable: {p:?}"
+        );
         assert!(limits.contains(ik.to_array()));
         let want = [ik.eta1_rad - 4.8, ik.eta2_rad - 0.2];
         for k in 0..2 {
