@@ -290,7 +290,22 @@ fn given_frames_from_other_ids_then_the_link_and_the_autopilot_count_and_ignore_
     // autopilot, and even becomes Osprey's peer — what signing (above) is for.
     r.send_to(&unsigned(1, 1, &rolled), to_link).unwrap();
     wait_until("the (1, 1) frame", || link.telemetry().attitude.is_some());
-    assert_eq!(link.peer(), Some(r.local_addr().unwrap()));
+    // The real autopilot keeps streaming from its own address and takes the peer back with
+    // its next frame, so the rogue holds it only between two of those: keep sending, and
+    // look right after each send.
+    let rogue_addr = r.local_addr().unwrap();
+    let deadline = Instant::now() + T;
+    loop {
+        r.send_to(&unsigned(1, 1, &rolled), to_link).unwrap();
+        std::thread::sleep(Duration::from_millis(1));
+        if link.peer() == Some(rogue_addr) {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "a sender with the autopilot's ids never became the peer"
+        );
+    }
 }
 
 /// Sends `msg` from the GCS (255, 190) to Osprey's GCS port.
