@@ -2,7 +2,9 @@
 //! normalisation, the input tensor's creation, the run, the output extraction and the action
 //! mapping: `ArmPolicy::act`. The model is a 7→64→64→2 actor (ReLU, ReLU, tanh) with
 //! random weights, exported by `arm::onnx` — the same graph shape `osprey train` writes.
-//! The observation varies per iteration so nothing is cached.
+//! The observation varies per iteration so nothing is cached. `shipped_*` does the same with
+//! the shipped model (`models/arm_policy.onnx`, its `extended-ik` observation: 14 inputs,
+//! one IK solve per step, two 64-unit hidden layers).
 
 use std::hint::black_box;
 use std::path::Path;
@@ -102,5 +104,37 @@ fn inference(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, inference);
+fn shipped(c: &mut Criterion) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut p = ArmPolicy::load(
+        &root.join("models/arm_policy.onnx"),
+        &root.join("models/arm_policy.json"),
+    )
+    .expect("the shipped policy loads");
+    let kind = p.spec().observation.kind;
+    let arm = ArmGeometry::new(0.135, 0.105);
+    let limits = p.spec().joint_limits.limits();
+    let mut k = 0u32;
+    c.bench_function("shipped_policy_observe_and_act", |b| {
+        b.iter(|| {
+            k = k.wrapping_add(1);
+            let wobble = f64::from(k % 64) * 1e-3;
+            let state = ArmState {
+                pitch_rad: 0.01 + wobble,
+                pitch_rate_rad_s: 0.0,
+                joints: JointAngles::new(4.71 + wobble, 0.2),
+                joint_rates_rad_s: [0.0; 2],
+                target_xz_m: [0.15, -0.12],
+                joint_limits: limits,
+            };
+            let obs = Observation::build(kind, &arm, &state).expect("finite");
+            black_box(
+                p.act(black_box(&obs), [4.71 + wobble, 0.2])
+                    .expect("inference"),
+            )
+        })
+    });
+}
+
+criterion_group!(benches, inference, shipped);
 criterion_main!(benches);
