@@ -31,7 +31,7 @@ use super::error::{DecodeError, PacketCounters};
 use super::frame::FrameOfData;
 use super::message::{self, MessageId};
 use super::model_def::ModelDefinitions;
-use super::pose::{FrameTiming, MocapSample, body_by_name, frame_timing};
+use super::pose::{FrameTiming, LatencyCheck, MocapSample, body_by_name, check_latency};
 use super::server_info::ServerInfo;
 use super::version::{Layout, NatNetVersion};
 
@@ -120,6 +120,9 @@ pub struct NatNetClient {
     models: ModelDefinitions,
     counters: PacketCounters,
     last_frame_number: Option<i32>,
+    /// The last plausible system latency, s: what a frame straddling a step of the
+    /// server's clock is stamped with.
+    last_latency_s: Option<f64>,
     last_keepalive: Instant,
     last_modeldef_request: Option<Instant>,
     buf: Vec<u8>,
@@ -172,6 +175,7 @@ impl NatNetClient {
             models: ModelDefinitions::default(),
             counters: PacketCounters::default(),
             last_frame_number: None,
+            last_latency_s: None,
             last_keepalive: Instant::now(),
             last_modeldef_request: None,
             buf: vec![0u8; MAX_DATAGRAM],
@@ -377,11 +381,23 @@ impl NatNetClient {
             // Best effort: the reply is picked up by later polls.
             let _ = self.request_model_definitions();
         }
-        let timing = frame_timing(&frame.suffix, self.clock_hz());
-        let capture = timing.map(|t| Stamp {
-            ns: rx
-                .ns
-                .saturating_sub((t.system_latency_s.max(0.0) * 1e9) as u64),
+        // Mid-exposure on the local clock. A frame that straddled a step of Motive's clock
+        // carries the step as its "latency" (+1 h: a capture stamp an hour old; −1 h: ticks
+        // running backwards); it is stamped with the last plausible latency instead, and
+        // counted (the pose itself is good).
+        let (timing, latency_s) = match check_latency(&frame.suffix, self.clock_hz()) {
+            LatencyCheck::Unknown => (None, None),
+            LatencyCheck::Plausible(t) => {
+                self.last_latency_s = Some(t.system_latency_s);
+                (Some(t), Some(t.system_latency_s))
+            }
+            LatencyCheck::Implausible { .. } => {
+                self.counters.latency_implausible += 1;
+                (None, self.last_latency_s)
+            }
+        };
+        let capture = latency_s.map(|l| Stamp {
+            ns: rx.ns.saturating_sub((l.max(0.0) * 1e9) as u64),
         });
         Some(Received {
             frame,

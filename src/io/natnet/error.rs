@@ -100,6 +100,10 @@ pub struct PacketCounters {
     pub frames_dropped: u64,
     /// Frames whose number went backwards or repeated (duplicate / reordered datagrams).
     pub frames_out_of_order: u64,
+    /// Frames whose ticks gave no plausible latency (running backwards, or beyond
+    /// `MAX_SYSTEM_LATENCY_S`: the Motive PC's clock stepped between exposure and transmit).
+    /// They are stamped with the last plausible latency instead.
+    pub latency_implausible: u64,
     pub truncated: u64,
     pub bad_count: u64,
     pub bad_section_size: u64,

@@ -48,8 +48,8 @@ pub use frame::{FrameOfData, FrameSuffix, RigidBodyData};
 pub use message::MessageId;
 pub use model_def::{ModelDefinitions, RigidBodyDescription};
 pub use pose::{
-    BodyError, BodyPose, FrameTiming, MocapSample, PoseError, body_by_name, frame_timing,
-    world_pose,
+    BodyError, BodyPose, FrameTiming, LatencyCheck, MAX_SYSTEM_LATENCY_S, MocapSample, PoseError,
+    body_by_name, check_latency, frame_timing, world_pose,
 };
 pub use server_info::ServerInfo;
 pub use version::{Layout, NatNetVersion};

@@ -77,6 +77,42 @@ pub fn frame_timing(s: &FrameSuffix, clock_hz: Option<u64>) -> Option<FrameTimin
     })
 }
 
+/// Longest system latency (transmit − mid-exposure) taken at face value, s. Motive's is a
+/// few milliseconds; a second is the companion's `mocap_lost` threshold, so nothing older
+/// could be used anyway. A frame beyond it — or with transmit before mid-exposure — is one
+/// that straddled a step of the Motive PC's clock (an NTP or operator `date` step between
+/// exposure and transmit): its difference of ticks is the step, not a latency.
+pub const MAX_SYSTEM_LATENCY_S: f64 = 1.0;
+
+/// What a frame's ticks say about its latency.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LatencyCheck {
+    /// No server clock frequency (command channel blocked), or no ticks in the frame.
+    Unknown,
+    /// A latency Motive can have.
+    Plausible(FrameTiming),
+    /// Ticks running backwards, or a latency beyond [`MAX_SYSTEM_LATENCY_S`]: the server's
+    /// clock was stepped inside this frame. The value is transmit − mid-exposure, s (negative
+    /// when the ticks run backwards).
+    Implausible { system_latency_s: f64 },
+}
+
+/// [`frame_timing`] with the plausibility check the client stamps frames by.
+pub fn check_latency(s: &FrameSuffix, clock_hz: Option<u64>) -> LatencyCheck {
+    let Some(hz) = clock_hz.filter(|&f| f > 0) else {
+        return LatencyCheck::Unknown;
+    };
+    if s.mid_exposure_ticks == 0 && s.transmit_ticks == 0 {
+        return LatencyCheck::Unknown;
+    }
+    match frame_timing(s, Some(hz)) {
+        Some(t) if t.system_latency_s <= MAX_SYSTEM_LATENCY_S => LatencyCheck::Plausible(t),
+        _ => LatencyCheck::Implausible {
+            system_latency_s: (s.transmit_ticks as f64 - s.mid_exposure_ticks as f64) / hz as f64,
+        },
+    }
+}
+
 /// Why a configured body has no pose in a frame.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum BodyError {
@@ -121,4 +157,67 @@ pub fn body_by_name(
             id,
         })?;
     Ok(world_pose(rb, up)?)
+}
+
+#[cfg(test)]
+mod latency_tests {
+    use super::*;
+
+    fn suffix(mid: u64, received: u64, transmit: u64) -> FrameSuffix {
+        FrameSuffix {
+            mid_exposure_ticks: mid,
+            data_received_ticks: received,
+            transmit_ticks: transmit,
+            ..FrameSuffix::default()
+        }
+    }
+
+    #[test]
+    fn given_a_frame_straddling_a_step_of_the_motive_clock_then_its_latency_is_implausible() {
+        let hz = Some(10_000_000);
+        let t0 = 1_000_000_000_000u64;
+        // Given: 8 ms of latency, nothing stepped.
+        let ok = check_latency(&suffix(t0, t0 + 70_000, t0 + 80_000), hz);
+        assert!(
+            matches!(ok, LatencyCheck::Plausible(t) if (t.system_latency_s - 0.008).abs() < 1e-9),
+            "{ok:?}"
+        );
+        // When the clock steps +1 h between exposure and transmit: 3600.008 s "latency".
+        let hour = 3600 * 10_000_000u64;
+        match check_latency(&suffix(t0, t0 + hour + 70_000, t0 + hour + 80_000), hz) {
+            LatencyCheck::Implausible { system_latency_s } => {
+                assert!(
+                    (system_latency_s - 3600.008).abs() < 1e-6,
+                    "{system_latency_s}"
+                )
+            }
+            other => panic!("{other:?}"),
+        }
+        // …and −1 h: transmit an hour before mid-exposure.
+        match check_latency(&suffix(t0, t0 - hour + 70_000, t0 - hour + 80_000), hz) {
+            LatencyCheck::Implausible { system_latency_s } => {
+                assert!(
+                    (system_latency_s + 3599.992).abs() < 1e-6,
+                    "{system_latency_s}"
+                )
+            }
+            other => panic!("{other:?}"),
+        }
+        // No clock frequency or no ticks: unknown, not implausible.
+        assert_eq!(
+            check_latency(&suffix(t0, t0, t0 + 5), None),
+            LatencyCheck::Unknown
+        );
+        assert_eq!(check_latency(&suffix(0, 0, 0), hz), LatencyCheck::Unknown);
+        // Just inside the bound is still a latency (a slow Motive PC), just beyond is not.
+        let b = (MAX_SYSTEM_LATENCY_S * 1e7) as u64;
+        assert!(matches!(
+            check_latency(&suffix(t0, t0, t0 + b), hz),
+            LatencyCheck::Plausible(_)
+        ));
+        assert!(matches!(
+            check_latency(&suffix(t0, t0, t0 + b + 1), hz),
+            LatencyCheck::Implausible { .. }
+        ));
+    }
 }
