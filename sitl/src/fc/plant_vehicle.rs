@@ -71,6 +71,12 @@ pub struct PlantVehicleConfig {
     /// White noise on the gyro rates, rad/s.
     pub gyro_sigma_rad_s: f64,
     pub seed: u64,
+    /// Time constant of the hover-thrust estimator, s; 0 turns it off (hover thrust from
+    /// `hover_mass_kg` only). PX4 runs one by default (`MPC_USE_HTE` = 1): airborne, in any
+    /// mode, it learns the thrust that holds the vehicle as it is — payload, sagging battery —
+    /// so that a LAND taken from a heavy or weak vehicle starts from the right thrust instead
+    /// of falling at the integrator's pace.
+    pub hover_estimator_tau_s: f64,
 }
 
 impl PlantVehicleConfig {
@@ -95,6 +101,7 @@ impl PlantVehicleConfig {
             hover_mass_kg: params.total_mass_kg(),
             gyro_sigma_rad_s: 0.0,
             seed: 1,
+            hover_estimator_tau_s: 2.0,
         }
     }
 }
@@ -130,6 +137,9 @@ pub struct PlantVehicle {
     joints: Option<ServoJoints>,
     rng: Rng,
     vz_integ_m_s2: f64,
+    /// The hover-thrust estimator's mass equivalent: commanded thrust × cos(tilt) / (g + a_z)
+    /// low-passed while airborne, kg.
+    hover_mass_est_kg: f64,
     grounded_s: f64,
     motors_rad_s: [f64; 4],
     target: Option<AttitudeTarget>,
@@ -172,6 +182,7 @@ impl PlantVehicle {
         let inner = InnerLoop::new(cfg.inner.clone(), &plant.params().rotors)?;
         Ok(Self {
             rng: Rng::new(cfg.seed ^ 0x0066_635f_6779_726f),
+            hover_mass_est_kg: cfg.hover_mass_kg,
             cfg,
             plant,
             inner,
@@ -245,11 +256,37 @@ impl PlantVehicle {
         }
         let acc = self.cfg.vz_p_per_s * e + self.vz_integ_m_s2;
         let cos_tilt = (s.att_bw * Vector3::z()).z.max(0.5);
-        let thrust_n = self.cfg.hover_mass_kg * (g + acc).max(0.0) / cos_tilt;
+        let thrust_n = self.hover_mass_est_kg * (g + acc).max(0.0) / cos_tilt;
         self.inner
             .thrust_model()
             .normalised(thrust_n)
             .clamp(0.0, 1.0)
+    }
+
+    /// The hover-thrust estimator's mass equivalent, kg.
+    pub fn hover_mass_estimate_kg(&self) -> f64 {
+        self.hover_mass_est_kg
+    }
+
+    /// One airborne sub-step of the hover-thrust estimator: the mass the commanded thrust
+    /// would hold at the measured vertical acceleration, low-passed.
+    fn update_hover_estimate(&mut self, u: f64, vz_before: f64, h: f64) {
+        let s = self.plant.state();
+        if !(u.is_finite() && h > 0.0) || self.plant.contact() != Contact::Airborne {
+            return;
+        }
+        let g = self.plant.env().gravity_m_s2;
+        let a_z = (s.vel_w_m_s.z - vz_before) / h;
+        let cos_tilt = (s.att_bw * Vector3::z()).z;
+        // Only near hover: a free fall or a hard climb says little about the hover thrust.
+        if cos_tilt < 0.8 || !(g + a_z).is_finite() || (a_z.abs() > 0.5 * g) {
+            return;
+        }
+        let m = self.inner.thrust_model().thrust_n(u) * cos_tilt / (g + a_z);
+        let k = (h / self.cfg.hover_estimator_tau_s).min(1.0);
+        let (lo, hi) = (0.5 * self.cfg.hover_mass_kg, 2.0 * self.cfg.hover_mass_kg);
+        self.hover_mass_est_kg =
+            (self.hover_mass_est_kg + k * (m - self.hover_mass_est_kg)).clamp(lo, hi);
     }
 
     fn substep(&mut self, cmd: &VehicleCommand, h: f64) {
@@ -315,6 +352,7 @@ impl PlantVehicle {
             }
         };
         self.motors_rad_s = motors;
+        let vz_before = self.plant.state().vel_w_m_s.z;
         let r = match self.joints.as_mut() {
             Some(j) => j.step(&mut self.plant, motors, h),
             None => self.plant.step(
@@ -330,6 +368,11 @@ impl PlantVehicle {
             self.stats.last_plant_error = Some(e.to_string());
         }
         self.stats.substeps += 1;
+        if let (Some(u), false, true) =
+            (thrust_norm, grounded, self.cfg.hover_estimator_tau_s > 0.0)
+        {
+            self.update_hover_estimate(u, vz_before, h);
+        }
         if self.plant.contact() == Contact::Grounded {
             self.grounded_s += h;
         } else {
@@ -371,6 +414,7 @@ impl Vehicle for PlantVehicle {
     fn on_arm(&mut self) {
         self.inner.reset();
         self.vz_integ_m_s2 = 0.0;
+        self.hover_mass_est_kg = self.cfg.hover_mass_kg;
     }
 }
 

@@ -44,6 +44,10 @@ pub struct Plant {
     wind: Wind,
     time_s: f64,
     last_touchdown: Option<Touchdown>,
+    /// The fastest touchdown so far (a landing may settle with a second, slower one: a limp
+    /// arm's swing lifting a foot for a step), and how many there were.
+    hardest_touchdown: Option<Touchdown>,
+    touchdowns: u64,
     /// Fault injection (wire SITL's fault schedule): wind added to the modelled wind, and
     /// the rotors' k_F, k_M as built (a thrust loss scales the live ones from these).
     wind_extra_w_m_s: Vector3<f64>,
@@ -79,6 +83,8 @@ impl Plant {
             contact,
             time_s: 0.0,
             last_touchdown: None,
+            hardest_touchdown: None,
+            touchdowns: 0,
         })
     }
 
@@ -122,6 +128,16 @@ impl Plant {
     /// The last touchdown, if any.
     pub fn last_touchdown(&self) -> Option<Touchdown> {
         self.last_touchdown
+    }
+
+    /// The fastest touchdown so far, if any.
+    pub fn hardest_touchdown(&self) -> Option<Touchdown> {
+        self.hardest_touchdown
+    }
+
+    /// Touchdowns so far.
+    pub fn touchdown_count(&self) -> u64 {
+        self.touchdowns
     }
 
     /// Simulated time, s.
@@ -234,6 +250,7 @@ impl Plant {
         let mut contact = self.contact;
         let mut wind = self.wind.clone();
         let mut touchdown = self.last_touchdown;
+        let (mut hardest, mut n_touchdowns) = (self.hardest_touchdown, self.touchdowns);
         let mut t = self.time_s;
         let mut ctx = self.context(input, contact == Contact::Grounded);
         let mut x = integrator::X::zeros();
@@ -259,6 +276,10 @@ impl Plant {
                 )? {
                     contact = Contact::Grounded;
                     touchdown = Some(td);
+                    n_touchdowns += 1;
+                    if hardest.is_none_or(|h: Touchdown| td.speed_m_s > h.speed_m_s) {
+                        hardest = Some(td);
+                    }
                 }
             }
             wind.advance(h);
@@ -267,6 +288,8 @@ impl Plant {
         self.contact = contact;
         self.wind = wind;
         self.last_touchdown = touchdown;
+        self.hardest_touchdown = hardest;
+        self.touchdowns = n_touchdowns;
         self.time_s = t;
         Ok(())
     }
