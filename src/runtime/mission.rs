@@ -369,6 +369,12 @@ pub struct MissionContext {
     pub guard_landing: bool,
     /// Pitch and joints, for a closed-loop `reach` (the DDPG policy).
     pub arm: Option<ArmSense>,
+    /// The autopilot refused LAND: the companion flies the descent itself (the reference
+    /// then sinks from where the descent began at `guards.stale_descent_m_s` to just below
+    /// the take-off point, and the mission disarms on the ground as after a LAND).
+    pub companion_descent: bool,
+    /// Age of `pos_w_m` (now − the newest mocap sample in it), s; `f64::INFINITY` if unknown.
+    pub pos_age_s: f64,
 }
 
 /// One tick of the mission.
@@ -405,7 +411,24 @@ pub struct Mission {
     engage_from: Option<Stamp>,
     engage_asked_at: Option<Stamp>,
     engage_failed: bool,
+    /// Where and when the companion-driven descent began.
+    descent_from: Option<(Stamp, Vector3<f64>)>,
+    descent_m_s: f64,
+    /// The last fresh height, and when: a blind companion-driven descent (mocap lost too)
+    /// disarms once the vehicle must be down.
+    descent_seen: Option<(Stamp, f64)>,
 }
+
+/// A position older than this is not used to see the ground, s (`guards.mocap_stale_ms`).
+const FRESH_S: f64 = 0.1;
+/// A blind companion-driven descent disarms this long after the last fresh height says the
+/// vehicle reached the ground at the descent rate, s: at 0.3 m/s, 0.6 m of margin for a
+/// descent slower than commanded (the open-loop level descent has no height feedback).
+pub const BLIND_TOUCHDOWN_MARGIN_S: f64 = 2.0;
+
+/// How far below the take-off point the companion-driven descent aims, m: the vehicle is
+/// pressed onto the ground (thrust below its weight) rather than hovering just above it.
+const DESCENT_BELOW_M: f64 = 0.1;
 
 impl std::fmt::Debug for Mission {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -457,6 +480,9 @@ impl Mission {
             engage_from: None,
             engage_asked_at: None,
             engage_failed: false,
+            descent_from: None,
+            descent_m_s: cfg.guards.stale_descent_m_s.max(0.05),
+            descent_seen: None,
         }
     }
 
@@ -581,11 +607,37 @@ impl Mission {
             Phase::Landing | Phase::Done => {}
         }
 
+        let fresh = ctx.pos_w_m.filter(|_| ctx.pos_age_s <= FRESH_S);
+        if let Some(p) = fresh {
+            self.descent_seen = Some((now, p.z));
+        }
         if self.phase == Phase::Landing {
             if !self.land_asked {
                 self.land_asked = true;
                 action = MissionAction::Land;
-            } else if let Some(p) = ctx.pos_w_m {
+            } else if let (None, true, Some((seen, z)), false) = (
+                fresh,
+                ctx.companion_descent,
+                self.descent_seen,
+                self.disarm_asked,
+            ) {
+                // Flying the descent blind: no height to see the ground by. Down by now at
+                // the descent rate, with a margin: disarm.
+                let due = (z - self.start.z).max(0.0) / self.descent_m_s + BLIND_TOUCHDOWN_MARGIN_S;
+                if now.secs_since(seen) >= due {
+                    self.disarm_asked = true;
+                    action = MissionAction::Disarm;
+                    events.push((
+                        Level::Warning,
+                        format!(
+                            "blind descent: {:.2} m at {:.2} m/s was down {BLIND_TOUCHDOWN_MARGIN_S} s \
+                             ago: disarming",
+                            z - self.start.z,
+                            self.descent_m_s
+                        ),
+                    ));
+                }
+            } else if let Some(p) = fresh.or(ctx.pos_w_m.filter(|_| !ctx.companion_descent)) {
                 if p.z - self.start.z < DOWN_M {
                     let since = *self.landed_since.get_or_insert(now);
                     if now.secs_since(since) >= DOWN_FOR_S && !self.disarm_asked {
@@ -609,6 +661,18 @@ impl Mission {
         let reference = match (&self.traj, self.phase) {
             (Some((seq, _)), Phase::Flying) => {
                 seq.sample(self.elapsed_s(now).unwrap_or(0.0)).setpoint()
+            }
+            (_, Phase::Landing) if ctx.companion_descent => {
+                let (t0, p0) = *self
+                    .descent_from
+                    .get_or_insert((now, ctx.pos_w_m.unwrap_or(self.start)));
+                let floor = self.start.z - DESCENT_BELOW_M;
+                let z = p0.z - self.descent_m_s * now.secs_since(t0).max(0.0);
+                let mut sp = hold(Vector3::new(p0.x, p0.y, z.max(floor)));
+                if z > floor {
+                    sp.vel_w_m_s.z = -self.descent_m_s;
+                }
+                sp
             }
             _ => hold(self.start),
         };
@@ -738,6 +802,8 @@ task = "stow"
             armed: false,
             stop_requested: false,
             guard_landing: false,
+            companion_descent: false,
+            pos_age_s: 0.0,
             arm: None,
         }
     }
@@ -874,6 +940,76 @@ task = "stow"
         assert_eq!(m.step(at(3.0), &c).phase, Phase::Landing);
         c.armed = false;
         assert_eq!(m.step(at(6.0), &c).phase, Phase::Done);
+    }
+
+    #[test]
+    fn given_land_refused_then_the_reference_sinks_at_the_descent_rate_to_below_the_ground_and_it_disarms()
+     {
+        let f = MissionFile::parse(FILE, "t.toml").unwrap();
+        let cfg = Config::default();
+        let v = cfg.guards.stale_descent_m_s;
+        let mut m = Mission::new(f, &cfg, None);
+        m.step(at(0.0), &ctx(0.0));
+        let mut c = ctx(0.0);
+        c.engaged = true;
+        c.armed = true;
+        m.step(at(0.1), &c);
+        // A guard lands it at 1 m; the autopilot refuses, so the shell says descend.
+        c.guard_landing = true;
+        c.pos_w_m = Some(Vector3::new(0.2, -0.1, 1.0));
+        assert_eq!(m.step(at(2.0), &c).action, MissionAction::Land);
+        c.companion_descent = true;
+        let r0 = m.step(at(2.5), &c).reference;
+        assert_eq!(r0.pos_w_m, Vector3::new(0.2, -0.1, 1.0));
+        assert_eq!(r0.vel_w_m_s, Vector3::new(0.0, 0.0, -v));
+        // One second later: v lower, same place, still descending.
+        c.pos_w_m = Some(Vector3::new(0.2, -0.1, 1.0 - v));
+        let r1 = m.step(at(3.5), &c).reference;
+        assert!((r1.pos_w_m.z - (1.0 - v)).abs() < 1e-9, "{:?}", r1.pos_w_m);
+        assert_eq!((r1.pos_w_m.x, r1.pos_w_m.y), (0.2, -0.1));
+        // Long after: held 10 cm below the take-off point, not descending further.
+        c.pos_w_m = Some(Vector3::new(0.2, -0.1, 0.01));
+        let r2 = m.step(at(20.0), &c).reference;
+        assert!(
+            (r2.pos_w_m.z + DESCENT_BELOW_M).abs() < 1e-9,
+            "{:?}",
+            r2.pos_w_m
+        );
+        assert_eq!(r2.vel_w_m_s, Vector3::zeros());
+        // On the ground for DOWN_FOR_S: disarm, then done once the autopilot says so.
+        let out = m.step(at(21.1), &c);
+        assert_eq!(out.action, MissionAction::Disarm);
+        c.armed = false;
+        assert_eq!(m.step(at(21.2), &c).phase, Phase::Done);
+    }
+
+    #[test]
+    fn given_land_refused_and_mocap_lost_then_the_blind_descent_disarms_once_it_must_be_down() {
+        let f = MissionFile::parse(FILE, "t.toml").unwrap();
+        let cfg = Config::default();
+        let v = cfg.guards.stale_descent_m_s;
+        let mut m = Mission::new(f, &cfg, None);
+        m.step(at(0.0), &ctx(0.0));
+        let mut c = ctx(0.0);
+        c.engaged = true;
+        c.armed = true;
+        m.step(at(0.1), &c);
+        // Last fresh height 0.9 m at 2 s; then mocap is lost, a guard lands, LAND refused.
+        c.pos_w_m = Some(Vector3::new(0.0, 0.0, 0.9));
+        m.step(at(2.0), &c);
+        c.pos_age_s = 5.0;
+        c.guard_landing = true;
+        assert_eq!(m.step(at(2.2), &c).action, MissionAction::Land);
+        c.companion_descent = true;
+        let due = 2.0 + 0.9 / v + BLIND_TOUCHDOWN_MARGIN_S;
+        // A stale estimate is not taken for the ground, however low it reads.
+        c.pos_w_m = Some(Vector3::new(0.0, 0.0, 0.0));
+        assert_eq!(m.step(at(due - 0.05), &c).action, MissionAction::None);
+        let out = m.step(at(due + 0.01), &c);
+        assert_eq!(out.action, MissionAction::Disarm);
+        assert!(out.events.iter().any(|(_, e)| e.contains("blind descent")));
+        c.armed = false;
+        assert_eq!(m.step(at(due + 0.1), &c).phase, Phase::Done);
     }
 
     #[test]

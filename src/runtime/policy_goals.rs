@@ -322,6 +322,8 @@ task = "reach"
                 armed: true,
                 stop_requested: false,
                 guard_landing: false,
+                companion_descent: false,
+                pos_age_s: 0.0,
                 arm: est.map(|e| ArmSense {
                     pitch_rad: crate::frames::EulerZxy::from_quaternion(&e.state.att_w_flu)
                         .pitch_rad,

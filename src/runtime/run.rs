@@ -132,6 +132,9 @@ pub struct RunReport {
     pub policy_fallbacks: u64,
     /// Every arm goal handed to the servo thread (rad), in order.
     pub arm_goals_sent: Vec<[f64; 2]>,
+    /// NatNet frames whose ticks gave no plausible latency (Motive's clock stepped): stamped
+    /// with the last plausible one (`PacketCounters::latency_implausible`).
+    pub mocap_latency_implausible: u64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -163,6 +166,13 @@ enum Cmd {
     Land,
     Disarm,
 }
+
+/// What the command thread reports: the log line, the command and whether it succeeded.
+type CmdOutcome = (Level, String, Cmd, bool);
+
+/// LAND requests (the first and its retries, each with the link's own ACK retries) the
+/// autopilot may deny or leave unanswered before the companion flies the descent itself.
+pub const LAND_ATTEMPTS: u32 = 2;
 
 /// The arm thread's view, shared with the control thread.
 #[derive(Debug, Default)]
@@ -257,7 +267,7 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
 
     // Command thread.
     let (cmd_tx, cmd_rx) = mpsc::channel::<Cmd>();
-    let (ev_tx, ev_rx) = mpsc::channel::<(Level, String)>();
+    let (ev_tx, ev_rx) = mpsc::channel::<CmdOutcome>();
     let cmd_thread = spawn_commands(link.clone(), cmd_rx, ev_tx)?;
 
     let controller = registry::build(&opts.controller, cfg)?;
@@ -303,6 +313,7 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
     report.wall_s = wall.elapsed().as_secs_f64();
     let run: std::collections::BTreeMap<String, String> = [
         ("run.controller", opts.controller.clone()),
+        ("run.ticks", report.ticks.to_string()),
         ("run.frames_rx", report.frames_rx.to_string()),
         ("run.frames_dropped", report.frames_dropped.to_string()),
         ("run.setpoints_tx", report.setpoints_tx.to_string()),
@@ -338,7 +349,7 @@ fn control_loop(
     arm_go: &Sender<()>,
     log: &LogSender,
     cmd_tx: &Sender<Cmd>,
-    ev_rx: &Receiver<(Level, String)>,
+    ev_rx: &Receiver<CmdOutcome>,
     companion: &mut Companion,
     mission: &mut Mission,
     report: &mut RunReport,
@@ -352,6 +363,8 @@ fn control_loop(
     let mut vision = VisionDecimator::new(cfg.autopilot.vision_rate_hz);
     let mut last_frame_number = None;
     let mut land_sent = false;
+    let mut land_refusals = 0u32;
+    let mut disarm_accepted = false;
     let mut heartbeats_seen = 0u64;
     // The arm thread reads once on its own before the first tick.
     let mut arm_requested = u64::from(opts.use_arm);
@@ -406,6 +419,20 @@ fn control_loop(
             }
             last_frame_number = Some(s.frame_number);
             report.frames_rx += 1;
+            let implausible = natnet.counters().latency_implausible;
+            if implausible > report.mocap_latency_implausible {
+                report.mocap_latency_implausible = implausible;
+                log_event(
+                    Level::Warning,
+                    "mocap",
+                    format!(
+                        "frame {}: implausible system latency (Motive's clock stepped?); \
+                         stamped with the last plausible one ({implausible} so far)",
+                        s.frame_number
+                    ),
+                    now,
+                );
+            }
             rx = Some(s.rx);
             let capture = s.capture.unwrap_or(s.rx);
             match &s.vehicle {
@@ -479,10 +506,12 @@ fn control_loop(
             att_w_flu: est.map(|e| e.state.att_w_flu),
             target,
             engaged: kind == Some(FlightMode::External),
-            armed: st.armed,
+            armed: st.armed && !disarm_accepted,
             stop_requested: opts.stop.load(Ordering::Acquire),
             guard_landing: companion.landing(),
             arm: arm_sense,
+            companion_descent: companion.companion_descent(),
+            pos_age_s: est.map_or(f64::INFINITY, |e| e.age_s),
         };
         let m = mission.step(now, &mctx);
         for (level, text) in &m.events {
@@ -666,11 +695,43 @@ fn control_loop(
             // vehicle's frames still pace the lockstep world).
             let _ = tx.send((received.is_some(), sent_thrust.is_some()));
         }
-        for (level, text) in ev_rx.try_iter() {
+        for (level, text, cmd, ok) in ev_rx.try_iter() {
             if level >= Level::Error {
                 report.errors.push(text.clone());
             }
             log_event(level, "command", text, now);
+            // LAND denied or unanswered: ask again, then land without the autopilot's help
+            // rather than go quiet (silence would leave the vehicle to the autopilot's
+            // setpoint-loss failsafe, whatever that is configured to do).
+            if cmd == Cmd::Disarm && ok {
+                // The autopilot ACKed the disarm: disarmed, even if no heartbeat says so.
+                disarm_accepted = true;
+            }
+            if cmd == Cmd::Land && !ok && !companion.companion_descent() {
+                land_refusals += 1;
+                if land_refusals < LAND_ATTEMPTS {
+                    log_event(
+                        Level::Warning,
+                        "guard.land",
+                        format!("LAND refused ({land_refusals} of {LAND_ATTEMPTS}): retrying"),
+                        now,
+                    );
+                    send_cmd(cmd_tx, Cmd::Land, report);
+                } else {
+                    companion.land_refused();
+                    flag(&mut report.failsafes, "land_refused");
+                    log_event(
+                        Level::Error,
+                        "guard.land",
+                        format!(
+                            "LAND refused {land_refusals} times: the companion flies the \
+                             descent (level, ≤ {:.2} m/s) and disarms on the ground",
+                            cfg.guards.stale_descent_m_s
+                        ),
+                        now,
+                    );
+                }
+            }
         }
         for e in link.events_since(link_events) {
             link_events = e.seq + 1;
@@ -731,7 +792,7 @@ fn send_cmd(tx: &Sender<Cmd>, c: Cmd, report: &mut RunReport) {
 fn spawn_commands(
     link: Arc<Link>,
     rx: Receiver<Cmd>,
-    ev: Sender<(Level, String)>,
+    ev: Sender<CmdOutcome>,
 ) -> Result<JoinHandle<()>, RunError> {
     std::thread::Builder::new()
         .name("osprey-commands".into())
@@ -744,9 +805,17 @@ fn spawn_commands(
                     Cmd::Land => link.set_mode(FlightMode::Land),
                     Cmd::Disarm => link.disarm(),
                 };
+                // Accepted = ACKed ACCEPTED, whether or not a heartbeat has confirmed it yet
+                // (a link whose heartbeats stopped still carries ACKs).
                 let msg = match &r {
-                    Ok(()) => (Level::Info, format!("{c:?}: done")),
-                    Err(e) => (Level::Error, format!("{c:?}: {e}")),
+                    Ok(()) => (Level::Info, format!("{c:?}: done"), c, true),
+                    Err(e @ crate::io::mavlink::LinkError::NotConfirmed { .. }) => (
+                        Level::Error,
+                        format!("{c:?}: accepted, not confirmed: {e}"),
+                        c,
+                        true,
+                    ),
+                    Err(e) => (Level::Error, format!("{c:?}: {e}"), c, false),
                 };
                 if ev.send(msg).is_err() {
                     break;

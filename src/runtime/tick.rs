@@ -169,6 +169,11 @@ pub struct Companion {
     blind_since: Option<Stamp>,
     pilot_override: bool,
     land: bool,
+    /// The autopilot refused LAND: the companion flies the descent (see `land_refused`).
+    land_refused: bool,
+    /// `guards.stale_descent_m_s` and `guards.mocap_stale_ms` (in s).
+    descent_m_s: f64,
+    stale_s: f64,
     seq: u64,
     counters: TickCounters,
     nominal_period_s: f64,
@@ -217,6 +222,9 @@ impl Companion {
             blind_since: None,
             pilot_override: false,
             land: false,
+            land_refused: false,
+            descent_m_s: cfg.guards.stale_descent_m_s,
+            stale_s: cfg.guards.mocap_stale_ms * 1e-3,
             seq: 0,
             counters: TickCounters::default(),
             nominal_period_s: 1.0 / cfg.mocap.expected_rate_hz.max(1.0),
@@ -265,6 +273,21 @@ impl Companion {
     /// Ask for LAND from outside the guards (operator Ctrl-C / SIGTERM, mission end).
     pub fn request_land(&mut self) {
         self.land = true;
+    }
+
+    /// The autopilot refused LAND (denied or unanswered, after the shell's retry): from now
+    /// on the companion lands the vehicle itself instead of going quiet. With a fresh
+    /// estimate the position law tracks the mission's descent reference (level, bounded
+    /// rate: `guards.stale_descent_m_s`); without one it flies the blind level descent of the
+    /// stale-mocap guard. The mission disarms on the ground.
+    pub fn land_refused(&mut self) {
+        self.land = true;
+        self.land_refused = true;
+    }
+
+    /// The companion is flying the descent itself (LAND was refused).
+    pub fn companion_descent(&self) -> bool {
+        self.land_refused
     }
 
     /// One control tick at `now` (see the module docs). Never panics; bad inputs are counted
@@ -350,6 +373,7 @@ impl Companion {
             policy: inp.policy,
         };
         let mut decision = self.guards.step(now, &ginp, &mut sp, &mut guard_events);
+        let guard_flight = decision.flight;
         if decision.flight == FlightAction::Land {
             self.land = true;
         }
@@ -381,7 +405,22 @@ impl Companion {
             // Never saw the vehicle: nothing sensible to send.
             FlightCommand::Idle
         } else {
-            match decision.flight {
+            // LAND refused: the guards' own answer this tick decides how the companion
+            // descends (a guard that wants LAND gets the closed-loop descent while the
+            // estimate is fresh, the blind one otherwise).
+            let flight = match (decision.flight, self.land_refused) {
+                (FlightAction::Land, true) => match guard_flight {
+                    FlightAction::Land if est.as_ref().is_none_or(|e| e.age_s > self.stale_s) => {
+                        FlightAction::LevelDescend {
+                            descent_m_s: self.descent_m_s,
+                        }
+                    }
+                    FlightAction::Land => FlightAction::Continue,
+                    other => other,
+                },
+                (f, _) => f,
+            };
+            match flight {
                 FlightAction::Land => FlightCommand::Land,
                 FlightAction::Continue => {
                     self.blind_since = None;
@@ -665,6 +704,54 @@ mod tests {
             assert_eq!(out.command, FlightCommand::Land);
             assert_eq!(out.decision.flight, FlightAction::Land);
         }
+    }
+
+    #[test]
+    fn given_land_refused_then_the_companion_commands_the_descent_itself_closed_loop_or_blind() {
+        let mut c = companion();
+        c.tick(Stamp::from_secs_f64(0.01), &inputs(0.01, 1.0));
+        c.request_land();
+        let t = 2.0 / 120.0;
+        assert_eq!(
+            c.tick(Stamp::from_secs_f64(t), &inputs(t, 1.0)).command,
+            FlightCommand::Land
+        );
+        // The autopilot refused: setpoints again, from the position law on the mission's
+        // (descent) reference while the estimate is fresh.
+        c.land_refused();
+        assert!(c.companion_descent() && c.landing());
+        for k in 3..60 {
+            let t = f64::from(k) / 120.0;
+            let mut i = inputs(t, 1.0);
+            i.mission.reference = PositionSetpoint {
+                vel_w_m_s: Vector3::new(0.0, 0.0, -0.3),
+                ..PositionSetpoint::hold(Vector3::new(0.0, 0.0, 1.0 - 0.3 * t), 0.0)
+            };
+            let out = c.tick(Stamp::from_secs_f64(t), &i);
+            let FlightCommand::Attitude(a) = out.command else {
+                panic!("tick {k}: {:?}", out.command)
+            };
+            assert!(
+                a.att_w_flu.angle() < 0.1,
+                "not level: {}",
+                a.att_w_flu.angle()
+            );
+            assert_eq!(
+                out.decision.flight,
+                FlightAction::Land,
+                "still a LAND, logged"
+            );
+        }
+        // Mocap gone for 2 s (the mocap guard wants LAND): the blind level descent.
+        let t = 3.0;
+        let mut i = inputs(t, 1.0);
+        i.mocap = None;
+        let out = c.tick(Stamp::from_secs_f64(t), &i);
+        let FlightCommand::Attitude(a) = out.command else {
+            panic!("{:?}", out.command)
+        };
+        assert!(a.att_w_flu.angle() < 1e-6, "level: {}", a.att_w_flu.angle());
+        assert!(a.thrust_norm < c.hover_thrust_norm(), "descending");
     }
 
     #[test]
