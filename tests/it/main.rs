@@ -29,3 +29,4 @@ mod sitl_servo_plant;
 mod sitl_wire;
 mod train;
 mod traj;
+mod wall_clock_jump;

@@ -233,6 +233,8 @@ struct Shared {
     silent: AtomicBool,
     /// Fault injection: every mode change the companion asks for is denied.
     refuse_modes: AtomicBool,
+    heartbeat_silent: AtomicBool,
+    refuse_land: AtomicBool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -322,6 +324,8 @@ impl FlightController {
             stop: AtomicBool::new(false),
             silent: AtomicBool::new(false),
             refuse_modes: AtomicBool::new(false),
+            heartbeat_silent: AtomicBool::new(false),
+            refuse_land: AtomicBool::new(false),
         });
         let sock = Arc::new(sock);
         let core = Arc::new(Mutex::new(Emulator::new(
@@ -365,6 +369,20 @@ impl FlightController {
     /// change mode.
     pub fn set_refuse_mode_changes(&self, refuse: bool) {
         self.shared.refuse_modes.store(refuse, Ordering::Release);
+    }
+
+    /// Fault injection: while set, no HEARTBEAT goes out (not even on a mode or arming
+    /// change); streams, ACKs and STATUSTEXT flow as usual.
+    pub fn set_heartbeat_silent(&self, silent: bool) {
+        self.shared
+            .heartbeat_silent
+            .store(silent, Ordering::Release);
+    }
+
+    /// Fault injection: while set, a request for the land mode (DO_SET_MODE / SET_MODE) is
+    /// denied. The autopilot's own failsafes still land.
+    pub fn set_refuse_land(&self, refuse: bool) {
+        self.shared.refuse_land.store(refuse, Ordering::Release);
     }
 
     /// The emulator's clock, s (wall: since spawn; simulated: as advanced).
@@ -926,6 +944,13 @@ impl Emulator {
     }
 
     fn request_mode(&mut self, custom: u32, now: f64) -> MavResult {
+        if self.shared.refuse_land.load(Ordering::Acquire)
+            && custom == self.land_mode()
+            && custom != self.mode()
+        {
+            self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "Land mode denied");
+            return MavResult::MAV_RESULT_DENIED;
+        }
         if self.shared.refuse_modes.load(Ordering::Acquire) && custom != self.mode() {
             self.statustext(
                 MavSeverity::MAV_SEVERITY_CRITICAL,
@@ -1139,6 +1164,9 @@ impl Emulator {
 
     fn send_heartbeat(&mut self) {
         self.next_hb_s = self.now_s + self.cfg.heartbeat_period.as_secs_f64();
+        if self.shared.heartbeat_silent.load(Ordering::Acquire) {
+            return;
+        }
         let (mode, armed) = {
             let o = lock(&self.shared.obs);
             (o.mode, o.armed)

@@ -72,6 +72,10 @@ pub struct MotiveConfig {
     pub dropouts: Vec<(f64, f64)>,
     /// `(body name, start, end)`: the body is not tracked (tracking-valid false) then.
     pub occlusions: Vec<(String, f64, f64)>,
+    /// Steps of the server's clock, `(server time s, step s)`: from that instant every tick
+    /// and the frame timestamp read that much later (negative: earlier). Fault injection: an
+    /// NTP step on the Motive PC.
+    pub clock_steps: Vec<(f64, f64)>,
     /// Labeled markers streamed per body (frame size as in a real setup; not used by the client).
     pub markers_per_body: usize,
     pub seed: u64,
@@ -99,6 +103,7 @@ impl Default for MotiveConfig {
             packet_loss: 0.0,
             dropouts: Vec::new(),
             occlusions: Vec::new(),
+            clock_steps: Vec::new(),
             markers_per_body: 4,
             seed: 1,
             bodies: vec![Body {
@@ -215,6 +220,26 @@ impl MotiveServer {
 
     fn ticks(&self, t_s: f64) -> u64 {
         TICKS_AT_START + (t_s.max(0.0) * self.cfg.clock_hz as f64).round() as u64
+    }
+
+    /// The server clock's offset from true time at `t_s`, s (the sum of the steps so far).
+    fn clock_offset_s(&self, t_s: f64) -> f64 {
+        self.cfg
+            .clock_steps
+            .iter()
+            .filter(|(at, _)| *at <= t_s)
+            .map(|(_, d)| d)
+            .sum()
+    }
+
+    /// The high-resolution clock at true time `t_s`, stepped clock included.
+    fn stepped_ticks(&self, t_s: f64) -> u64 {
+        let d = self.clock_offset_s(t_s);
+        if d == 0.0 {
+            return self.ticks(t_s);
+        }
+        let base = self.ticks(t_s) as f64 + d * self.cfg.clock_hz as f64;
+        base.max(0.0).round() as u64
     }
 
     pub fn server_info(&self) -> ServerInfo {
@@ -450,13 +475,27 @@ impl MotiveServer {
         let hz = self.cfg.clock_hz as f64;
         let system = (self.cfg.system_latency_s.max(0.0) * hz).round() as u64;
         let software = ((self.cfg.software_latency_s.max(0.0) * hz).round() as u64).min(system);
+        let (mut received, mut transmit) = (mid + system - software, mid + system);
+        let mut stamp_t = t;
+        if !self.cfg.clock_steps.is_empty() {
+            // Each stamp read when it is taken: a step between exposure and transmit lands
+            // in this frame's latency.
+            let sys = self.cfg.system_latency_s.max(0.0);
+            let sw = self.cfg.software_latency_s.max(0.0).min(sys);
+            let mid_s = self.stepped_ticks(t);
+            received = self.stepped_ticks(t + sys - sw);
+            transmit = self.stepped_ticks(t + sys);
+            stamp_t = t + self.clock_offset_s(t);
+            self.frame.suffix.mid_exposure_ticks = mid_s;
+        } else {
+            self.frame.suffix.mid_exposure_ticks = mid;
+        }
         let s = &mut self.frame.suffix;
-        s.timestamp_s = t;
-        s.mid_exposure_ticks = mid;
-        s.data_received_ticks = mid + system - software;
-        s.transmit_ticks = mid + system;
-        s.precision_s = Some(t.floor() as u32);
-        s.precision_frac = Some((t.fract() * f64::from(u32::MAX)) as u32);
+        s.timestamp_s = stamp_t;
+        s.data_received_ticks = received;
+        s.transmit_ticks = transmit;
+        s.precision_s = Some(stamp_t.max(0.0).floor() as u32);
+        s.precision_frac = Some((stamp_t.max(0.0).fract() * f64::from(u32::MAX)) as u32);
         s.params = 0;
     }
 

@@ -125,6 +125,10 @@ pub struct WireFlight {
     pub autopilot_failsafes: Vec<String>,
     /// Realtime: frames the world published more than one period late.
     pub world_late_frames: u64,
+    /// The plant's touchdowns (a landing that settles with a hop counts two).
+    pub touchdowns: u64,
+    /// The hardest of them (speed and tilt just before the impact): the landing.
+    pub touchdown: Option<crate::plant::Touchdown>,
 }
 
 /// The scenario as a mission starting at `start` (the vehicle on the ground).
@@ -198,6 +202,17 @@ pub fn run(
     wc.object_body = opts.object_body.clone();
     wc.faults = opts.faults.clone();
     wc.record_traffic = opts.keep_trace;
+    // A companion that signs: the emulated autopilot shares its key and policy (sign what it
+    // sends; refuse unsigned frames when the companion does), as a real pairing would.
+    if let Some(path) = &cfg.autopilot.signing_key_file {
+        let key = osprey::io::mavlink::SigningKey::load(std::path::Path::new(path))
+            .map_err(|e| WireError::Other(format!("signing key: {e}")))?;
+        wc.fc_signing = Some(crate::fc::FcSigning {
+            key: *key.bytes(),
+            require: cfg.autopilot.require_signing,
+            sign_outgoing: true,
+        });
+    }
     let mut world = SimWorld::spawn(wc)?;
     let ep = world.endpoints().clone();
     // Only the addresses change.
@@ -340,6 +355,9 @@ pub fn run(
                 .unwrap_or_else(Vector3::zeros)
         })
         .collect();
+    let (touchdown, touchdowns) = world
+        .with_plant(|p| (p.hardest_touchdown(), p.touchdown_count()))
+        .unwrap_or((None, 0));
     drop(world);
     let setup = score_setup(scenario, opts);
     let counts = score_counts(&report, wall.elapsed().as_secs_f64());
@@ -371,6 +389,8 @@ pub fn run(
         world_frames: stats.frames,
         frames_sent,
         autopilot_failsafes,
+        touchdowns,
+        touchdown,
     })
 }
 

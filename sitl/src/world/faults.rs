@@ -13,6 +13,8 @@
 //! | link silent, mode changes refused | emulated autopilot (nothing in, nothing out; DO_SET_MODE denied) |
 //! | servo silent, servo overload | emulated XH430 (no status packets; Hardware Error Status bit 5 latched) |
 //! | wind gust, thrust loss, payload | the plant (extra wind; k_F, k_M scaled; a mass at the end effector) |
+//! | heartbeat silent, LAND refused | emulated autopilot (no HEARTBEAT, the rest flows; DO_SET_MODE to LAND denied) |
+//! | Motive clock step | emulated Motive's clock (`MotiveConfig::clock_steps`, at the step's instant) |
 //!
 //! An empty schedule changes nothing: no emulator setting is touched, so a fault-free run is
 //! bit-for-bit the run without this module. Resolution is one mocap period (the state is
@@ -49,6 +51,16 @@ pub enum FaultKind {
     ThrustLoss { fraction: f64 },
     /// A payload of this mass picked up at `from_s` (at the end effector) and let go at `to_s`.
     Payload { mass_kg: f64 },
+    /// The Motive PC's clock steps by `step_s` at `from_s` and back at `to_s` (NTP or an
+    /// operator's `date` on the Motive host): every tick and the frame timestamp jump; the
+    /// frame whose exposure and transmit straddle a step carries the step in its latency.
+    MocapClockStep { step_s: f64 },
+    /// The autopilot sends no HEARTBEAT; everything else on the link flows (streams, ACKs,
+    /// STATUSTEXT both ways).
+    HeartbeatSilent,
+    /// The autopilot denies LAND (DO_SET_MODE to its land mode): a firmware that refuses the
+    /// mode in this state. Its own failsafes still land.
+    RefuseLand,
 }
 
 impl FaultKind {
@@ -73,6 +85,9 @@ impl FaultKind {
                 format!("thrust loss {:.0} %", fraction * 100.0)
             }
             FaultKind::Payload { mass_kg } => format!("payload {mass_kg} kg"),
+            FaultKind::MocapClockStep { step_s } => format!("Motive clock step {step_s:+} s"),
+            FaultKind::HeartbeatSilent => "autopilot heartbeat silent".into(),
+            FaultKind::RefuseLand => "LAND refused".into(),
         }
     }
 }
@@ -111,6 +126,8 @@ pub struct FaultState {
     pub occluded: bool,
     pub link_silent: bool,
     pub refuse_mode_changes: bool,
+    pub heartbeat_silent: bool,
+    pub refuse_land: bool,
     pub servos_silent: BTreeSet<u8>,
     pub servos_overloaded: BTreeSet<u8>,
     pub wind_w_m_s: [f64; 3],
@@ -129,6 +146,8 @@ impl Default for FaultState {
             occluded: false,
             link_silent: false,
             refuse_mode_changes: false,
+            heartbeat_silent: false,
+            refuse_land: false,
             servos_silent: BTreeSet::new(),
             servos_overloaded: BTreeSet::new(),
             wind_w_m_s: [0.0; 3],
@@ -191,9 +210,30 @@ impl FaultSchedule {
                     s.thrust_scale *= 1.0 - fraction.clamp(0.0, 0.9);
                 }
                 FaultKind::Payload { mass_kg } => s.payload_kg += mass_kg.max(0.0),
+                FaultKind::HeartbeatSilent => s.heartbeat_silent = true,
+                FaultKind::RefuseLand => s.refuse_land = true,
+                // Applied by the emulated Motive on its own clock (`clock_steps`), at the
+                // step's instant rather than at frame boundaries.
+                FaultKind::MocapClockStep { .. } => {}
             }
         }
         s
+    }
+
+    /// The Motive clock's steps as `(server time s, step s)`, in time order: each
+    /// [`FaultKind::MocapClockStep`] steps at `from_s` and back at `to_s` (if finite).
+    pub fn clock_steps(&self) -> Vec<(f64, f64)> {
+        let mut v = Vec::new();
+        for f in &self.faults {
+            if let FaultKind::MocapClockStep { step_s } = f.kind {
+                v.push((f.from_s, step_s));
+                if f.to_s.is_finite() {
+                    v.push((f.to_s, -step_s));
+                }
+            }
+        }
+        v.sort_by(|a, b| a.0.total_cmp(&b.0));
+        v
     }
 
     /// Faults a flight survives without landing, at random times in `[from_s, to_s)`, about

@@ -151,6 +151,8 @@ pub struct WorldConfig {
     pub faults: FaultSchedule,
     /// The autopilot keeps every message it received (see `FcConfig::record`).
     pub record_traffic: bool,
+    /// MAVLink 2 signing on the autopilot's side (the companion's key and policy).
+    pub fc_signing: Option<crate::fc::FcSigning>,
 }
 
 impl WorldConfig {
@@ -171,6 +173,7 @@ impl WorldConfig {
             pacing: Pacing::Lockstep,
             faults: FaultSchedule::default(),
             record_traffic: true,
+            fc_signing: None,
         }
     }
 
@@ -358,6 +361,7 @@ impl SimWorld {
         let mut fcfg = FcConfig::new(cfg.personality, SocketAddr::from((Ipv4Addr::LOCALHOST, 0)));
         fcfg.setpoint_latency_s = sc.autopilot.setpoint_latency_s;
         fcfg.record = cfg.record_traffic;
+        fcfg.signing = cfg.fc_signing.clone();
         if cfg.personality == Personality::Ardupilot
             && !cfg.fc_params.iter().any(|(n, _)| n == "GUID_OPTIONS")
         {
@@ -402,6 +406,7 @@ impl SimWorld {
             pos_noise_m: m.pos_sigma_m,
             rot_noise_rad: m.att_sigma_rad,
             packet_loss: m.drop_prob,
+            clock_steps: fault_schedule.clock_steps(),
             seed: seed ^ 0x6d6f_7469_7665,
             bodies: bodies_cfg,
             ..MotiveConfig::default()
@@ -595,6 +600,8 @@ impl SimWorld {
         }
         self.fc.set_link_silent(st.link_silent);
         self.fc.set_refuse_mode_changes(st.refuse_mode_changes);
+        self.fc.set_heartbeat_silent(st.heartbeat_silent);
+        self.fc.set_refuse_land(st.refuse_land);
         {
             let mut bus = self.servo.bus();
             for id in st.servos_silent.union(&old.servos_silent) {

@@ -19,10 +19,20 @@ use osprey::log::reader::{self, FlightLogData};
 use osprey::runtime::mission::Phase;
 use osprey_sitl::fast::Scenario;
 use osprey_sitl::wire::{self, WireFlight, WireOptions};
+use osprey_sitl::world::Pacing;
 use osprey_sitl::world::faults::{Fault, FaultKind, FaultSchedule};
 
 /// Simulated time the fault starts, s.
 const AT: f64 = 8.0;
+/// Touchdown bounds for "landed under control", from the plant's own impact record (body
+/// speed and tilt just before the feet met the ground). The emulated autopilot's LAND
+/// descends at `land_speed_m_s` = 0.5 m/s (ArduPilot's LAND_SPEED; PX4's MPC_LAND_SPEED is
+/// 0.7) and the companion's own descents at `guards.stale_descent_m_s` = 0.3 m/s; 0.7 m/s
+/// leaves the vertical-rate loop 40 % overshoot over the faster of them and is still a
+/// walking-pace arrival the gear absorbs. Level within 0.1 rad (5.7°): a controlled vertical
+/// descent, well inside what tips a quadrotor on its feet.
+const TOUCHDOWN_MAX_M_S: f64 = 0.7;
+const TOUCHDOWN_MAX_TILT_RAD: f64 = 0.1;
 /// The default geofence (`guards.geofence_min_m` / `_max_m`).
 const FENCE_MIN: [f64; 3] = [-4.0, -4.0, -0.5];
 const FENCE_MAX: [f64; 3] = [4.0, 4.0, 3.0];
@@ -49,6 +59,10 @@ struct Run {
 }
 
 fn fly_with(s: &Scenario, cfg: &Config, faults: FaultSchedule, tag: &str) -> Run {
+    fly_paced(s, cfg, faults, tag, Pacing::Lockstep)
+}
+
+fn fly_paced(s: &Scenario, cfg: &Config, faults: FaultSchedule, tag: &str, p: Pacing) -> Run {
     let dir = log_dir(tag);
     let started = std::time::Instant::now();
     let f = wire::run(
@@ -57,6 +71,7 @@ fn fly_with(s: &Scenario, cfg: &Config, faults: FaultSchedule, tag: &str) -> Run
         &WireOptions {
             log_dir: dir.clone(),
             faults,
+            pacing: p,
             ..WireOptions::default()
         },
     )
@@ -182,8 +197,28 @@ impl Run {
         assert!(!self.logged("mission", "guard latched LAND"));
     }
 
+    /// It came down under control: one recorded touchdown, slow and level.
+    fn check_touchdown(&self) {
+        let td = self
+            .f
+            .touchdown
+            .expect("no touchdown recorded: it never landed");
+        assert!(
+            td.speed_m_s <= TOUCHDOWN_MAX_M_S,
+            "touchdown at {:.3} m/s (bound {TOUCHDOWN_MAX_M_S})",
+            td.speed_m_s
+        );
+        assert!(
+            td.tilt_rad <= TOUCHDOWN_MAX_TILT_RAD,
+            "touchdown tilted {:.3} rad (bound {TOUCHDOWN_MAX_TILT_RAD})",
+            td.tilt_rad
+        );
+        assert!(!self.f.card.crashed);
+    }
+
     /// Ended where it started, on the ground, disarmed, the mission done.
     fn check_landed(&self) {
+        self.check_touchdown();
         let last = self.f.truth.last().unwrap();
         assert!(
             (last.pos_w_m.z - self.ground_z()).abs() < 0.05,
@@ -217,8 +252,15 @@ impl Run {
             );
             v.join(", ")
         };
+        let (td_speed, td_tilt) = match self.f.touchdown {
+            Some(t) => (
+                format!("{:.2}", t.speed_m_s),
+                format!("{:.1}", t.tilt_rad.to_degrees()),
+            ),
+            None => ("–".into(), "–".into()),
+        };
         let line = format!(
-            "| {fault} | {guard} | {fired} | {outcome} | {:.3} | {:.3} | {} / {} | {:.1} | {:.1} |\n",
+            "| {fault} | {guard} | {fired} | {outcome} | {:.3} | {:.3} | {td_speed} | {td_tilt} | {} / {} | {:.1} | {:.1} |\n",
             self.excursion_xy_m(),
             self.f.card.pos_max_m,
             self.log.count("/timing"),
@@ -417,6 +459,7 @@ fn given_the_mavlink_link_silent_for_2_s_then_the_autopilot_lands_and_the_compan
         "{:?}",
         last.pos_w_m
     );
+    r.check_touchdown();
     r.row(
         "07",
         "MAVLink link silent 2 s",
@@ -450,6 +493,7 @@ fn given_an_autopilot_that_refuses_the_mode_change_then_the_mission_aborts_on_th
     assert!(top < r.ground_z() + 0.01, "rose to {top}");
     assert_eq!(r.f.report.final_phase, Some(Phase::Done));
     assert!(r.f.card.sim_s < 10.0, "aborted after the engage timeout");
+    assert!(r.f.touchdown.is_none(), "{:?}", r.f.touchdown);
     r.row(
         "08",
         "autopilot refuses the mode change",
@@ -593,6 +637,188 @@ fn given_a_15_percent_thrust_loss_then_the_mass_estimate_absorbs_it_and_it_flies
     );
 }
 
+#[test]
+fn given_the_motive_clock_stepped_an_hour_and_back_then_the_straddling_frames_are_restamped_and_it_flies_on()
+ {
+    // The Motive PC's clock steps +1 h between one frame's exposure and its transmit (2 ms
+    // into a mocap period, inside the 8 ms latency), then back a second later. Every tick and
+    // the frame timestamp jump with it; the companion never reads Motive's absolute time, only
+    // the tick difference transmit − mid-exposure, which is the step itself in the two
+    // straddling frames (3600.008 s, then transmit an hour *before* mid-exposure).
+    let step_at = AT + 0.002;
+    let r = fly(
+        &scenario("motive-clock", 14.0),
+        FaultSchedule::single(
+            step_at,
+            step_at + 1.0,
+            FaultKind::MocapClockStep { step_s: 3600.0 },
+        ),
+        "motive-clock",
+    );
+    r.check_common();
+    // Exactly the two straddling frames had no plausible latency; each was stamped with the
+    // last plausible one (so no frame was lost and none mis-stamped), counted and logged.
+    assert_eq!(
+        r.f.report.mocap_latency_implausible, 2,
+        "{}",
+        r.f.report.mocap_latency_implausible
+    );
+    assert!(
+        r.logged("mocap", "implausible system latency"),
+        "no event in the log"
+    );
+    assert!(r.failsafes().is_empty(), "{:?}", r.failsafes());
+    // Nothing reached the estimator stamped an hour off: every accepted sample's stamp is
+    // within a frame and the latency of its tick, so tracking is as without the fault.
+    assert!(r.f.card.pos_max_m < 0.05, "{}", r.f.card.pos_max_m);
+    assert_eq!(r.f.report.frames_dropped, 0, "no frame refused");
+    r.check_flew_the_mission();
+    r.check_landed();
+    r.row(
+        "16",
+        "Motive PC clock stepped +1 h, back 1 s later",
+        "none needed: the 2 straddling frames' latency is implausible (> 1 s or negative) → stamped with the last plausible one, counted",
+        "flew on; mission flown and landed",
+    );
+}
+
+#[test]
+fn given_the_autopilot_heartbeat_lost_while_the_link_still_flows_then_the_heartbeat_guard_lands_it()
+{
+    // HEARTBEAT stops at 6 s; attitude, ACKs and STATUSTEXT keep coming, and the autopilot
+    // keeps flying our setpoints (PX4 does not need its own heartbeat to be heard). The
+    // guard's age is the fresher of the simulated and the wall-clock one (run.rs: a
+    // descheduled receive thread must not look like a loss), so in lockstep, which runs
+    // 10–20× faster than the wall, it would fire only after 3 s of *wall* time (≈ 80 s
+    // simulated in a first run): this one scenario runs in real time.
+    let at = 6.0;
+    let mission_s = 18.0;
+    let r = fly_paced(
+        &scenario("heartbeat", mission_s),
+        &Config::default(),
+        FaultSchedule::single(at, 1e9, FaultKind::HeartbeatSilent),
+        "heartbeat",
+        Pacing::Realtime,
+    );
+    r.check_common();
+    // Not a pilot take-over (no heartbeat says the mode changed), not the autopilot's own
+    // failsafe (its setpoint stream never stopped): the companion's heartbeat guard.
+    assert!(r.has("heartbeat_lost"), "{:?}", r.failsafes());
+    assert!(!r.has("pilot_takeover"), "{:?}", r.failsafes());
+    assert!(
+        r.f.autopilot_failsafes.is_empty(),
+        "{:?}",
+        r.f.autopilot_failsafes
+    );
+    assert!(
+        r.logged("mission", "guard latched LAND"),
+        "no guard LAND in the log: {:?} {:?}",
+        r.failsafes(),
+        r.log
+            .events
+            .iter()
+            .map(|e| format!("{} {}: {}", e.msg.t_s, e.msg.name, e.msg.message))
+            .collect::<Vec<_>>()
+    );
+    assert!(!r.logged("mission", "mission complete"));
+    let end = r.f.truth.last().unwrap().t_s;
+    assert!(
+        end < mission_s,
+        "ended at {end} s: the guard did not land it"
+    );
+    // LAND was accepted (ACKed) though no heartbeat could confirm it: no fallback descent.
+    assert!(!r.has("land_refused"), "{:?}", r.failsafes());
+    assert!(r.logged("command", "Land: accepted, not confirmed"));
+    // The guard's 3 s timeout, then the autopilot's LAND: down a few seconds later, not at
+    // the mission's end.
+    let lowest_before = r.lowest_between(at, at + 2.9);
+    assert!(
+        lowest_before > 0.9,
+        "sank before the timeout: {lowest_before}"
+    );
+    r.check_landed();
+    r.row(
+        "17",
+        "autopilot heartbeat lost (the rest of the link flows)",
+        "heartbeat guard (3 s) → LAND (ACKed, unconfirmed)",
+        "landed by the autopilot's LAND; disarm ACKed, mission done",
+    );
+}
+
+#[test]
+fn given_the_autopilot_refusing_land_then_the_companion_retries_and_flies_the_descent_itself() {
+    // The mission ends at 10 s and asks for LAND; the autopilot denies it (twice).
+    let r = fly(
+        &scenario("refuse-land", 10.0),
+        FaultSchedule::single(0.0, 1e9, FaultKind::RefuseLand),
+        "refuse-land",
+    );
+    r.check_common();
+    assert!(r.has("land_refused"), "{:?}", r.failsafes());
+    assert!(r.logged("guard.land", "retrying"), "no retry in the log");
+    assert!(r.logged("guard.land", "the companion flies the descent"));
+    assert!(
+        r.f.autopilot_failsafes.is_empty(),
+        "{:?}",
+        r.f.autopilot_failsafes
+    );
+    // The descent: level and at the bounded rate (the truth's vertical speed while above the
+    // last 5 cm never beyond the 0.3 m/s reference by more than the loop's transient).
+    let ground = r.ground_z();
+    let mut fastest = 0.0f64;
+    for w in r.f.truth.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        if a.t_s > AT && a.pos_w_m.z > ground + 0.05 {
+            let vz = (b.pos_w_m.z - a.pos_w_m.z) / (b.t_s - a.t_s);
+            fastest = fastest.max(-vz);
+        }
+    }
+    assert!(fastest < 0.45, "descended at up to {fastest:.3} m/s");
+    r.check_landed();
+    r.row(
+        "18",
+        "autopilot refuses LAND (mission end)",
+        "retry, then companion-driven descent (level, 0.3 m/s) → disarm",
+        "landed by the companion, disarmed",
+    );
+}
+
+#[test]
+fn given_mocap_lost_and_the_autopilot_refusing_land_then_the_companion_descends_blind_and_disarms()
+{
+    // The case: mocap gone for good at 8 s, the mocap guard wants LAND, the
+    // autopilot denies it. The companion flies the level descent open loop and, with no
+    // height to see the ground by, disarms once the last fresh height says it must be down.
+    let r = fly(
+        &scenario("refuse-land-blind", 14.0),
+        FaultSchedule::new(vec![
+            Fault::new(AT, 1e9, FaultKind::MocapDropout),
+            Fault::new(0.0, 1e9, FaultKind::RefuseLand),
+        ]),
+        "refuse-land-blind",
+    );
+    r.check_common();
+    assert!(
+        r.has("mocap_lost") && r.has("land_refused"),
+        "{:?}",
+        r.failsafes()
+    );
+    assert!(r.logged("guard.land", "the companion flies the descent"));
+    assert!(r.logged("mission", "blind descent"), "no blind disarm");
+    assert!(
+        r.f.autopilot_failsafes.is_empty(),
+        "{:?}",
+        r.f.autopilot_failsafes
+    );
+    r.check_landed();
+    r.row(
+        "19",
+        "mocap lost for good, then the autopilot refuses LAND",
+        "mocap lost → LAND refused ×2 → blind level descent (0.3 m/s) → disarm when due",
+        "landed by the companion without mocap, disarmed",
+    );
+}
+
 /// A model the companion must refuse before anything moves: `wire::run` fails with the
 /// policy error, before the link opens (so nothing armed) and before a log was created.
 fn assert_refused(tag: &str, onnx: &[u8], json: Option<String>, expect: &str) {
@@ -678,7 +904,7 @@ fn given_a_missing_corrupt_or_wrong_shape_model_then_the_wire_companion_refuses_
     if let Ok(dir) = std::env::var("OSPREY_CAMPAIGN_DIR") {
         let _ = std::fs::write(
             Path::new(&dir).join("14.md"),
-            "| ONNX model missing / corrupt (sha256) / not ONNX / 7→3 | start-up check (policy load) | refused | no flight: `wire::run` → policy error before the link opens, no log | – | – | – | – | – |\n",
+            "| ONNX model missing / corrupt (sha256) / not ONNX / 7→3 | start-up check (policy load) | refused | no flight: `wire::run` → policy error before the link opens, no log | – | – | – | – | – | – | – |\n",
         );
     }
 }
@@ -689,7 +915,8 @@ fn given_a_missing_corrupt_or_wrong_shape_model_then_the_wire_companion_refuses_
 /// wall-clock jump (NTP step, GPS time, an operator's `date -s`) mid-flight changes nothing
 /// but nothing could show it either — hence this check of the sources: the only reads of
 /// `SystemTime::now` in the library are the log's epoch/file name helper, and no core module
-/// reads `Instant::now` (the shells' uses are wall-time timeouts, which are monotonic).
+/// reads `Instant::now` (the shells' uses are wall-time timeouts, which are monotonic). The
+/// jump itself is injected in `tests/it/wall_clock_jump.rs` (libfaketime).
 #[test]
 fn given_the_flight_code_then_wall_clock_reads_are_confined_to_the_log_epoch() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../src");
@@ -752,10 +979,6 @@ fn given_the_flight_code_then_wall_clock_reads_are_confined_to_the_log_epoch() {
         instant_in_core.is_empty(),
         "Instant::now in core code: {instant_in_core:?}"
     );
-    if let Ok(dir) = std::env::var("OSPREY_CAMPAIGN_DIR") {
-        let _ = std::fs::write(
-            Path::new(&dir).join("15.md"),
-            "| wall clock jump | none needed: flight timing is on the injected monotonic/simulated clock; UTC only from the log's epoch (source check) | – | unaffected by construction | – | – | – | – | – |\n",
-        );
-    }
+    // The injected jump (libfaketime on the `osprey sitl` child, signing on) is
+    // `tests/it/wall_clock_jump.rs`; it writes the campaign table's rows 15a–c.
 }
