@@ -707,7 +707,13 @@ fn control_loop(
                 // The autopilot ACKed the disarm: disarmed, even if no heartbeat says so.
                 disarm_accepted = true;
             }
-            if cmd == Cmd::Land && !ok && !companion.companion_descent() {
+            // (Unless the heartbeat already shows the autopilot landing: its own failsafe
+            // may have got there first while our request went unanswered.)
+            if cmd == Cmd::Land
+                && !ok
+                && !companion.companion_descent()
+                && link.status().mode.map(|m| m.kind()) != Some(FlightMode::Land)
+            {
                 land_refusals += 1;
                 if land_refusals < LAND_ATTEMPTS {
                     log_event(

@@ -235,6 +235,7 @@ struct Shared {
     refuse_modes: AtomicBool,
     heartbeat_silent: AtomicBool,
     refuse_land: AtomicBool,
+    ignore_land: AtomicBool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -326,6 +327,7 @@ impl FlightController {
             refuse_modes: AtomicBool::new(false),
             heartbeat_silent: AtomicBool::new(false),
             refuse_land: AtomicBool::new(false),
+            ignore_land: AtomicBool::new(false),
         });
         let sock = Arc::new(sock);
         let core = Arc::new(Mutex::new(Emulator::new(
@@ -383,6 +385,12 @@ impl FlightController {
     /// denied. The autopilot's own failsafes still land.
     pub fn set_refuse_land(&self, refuse: bool) {
         self.shared.refuse_land.store(refuse, Ordering::Release);
+    }
+
+    /// Fault injection: while set, a request for the land mode is dropped unanswered (no
+    /// COMMAND_ACK, no mode change). The autopilot's own failsafes still land.
+    pub fn set_ignore_land(&self, ignore: bool) {
+        self.shared.ignore_land.store(ignore, Ordering::Release);
     }
 
     /// The emulator's clock, s (wall: since spawn; simulated: as advanced).
@@ -801,6 +809,15 @@ impl Emulator {
                 }
                 self.shared.setpoint_cv.notify_all();
             }
+            MavMessage::COMMAND_LONG(c)
+                if self.for_us(c.target_system, c.target_component)
+                    && c.command == MavCmd::MAV_CMD_DO_SET_MODE
+                    && self.shared.ignore_land.load(Ordering::Acquire)
+                    && self.custom_mode_param(c.param2, c.param3) == self.land_mode() => {}
+            MavMessage::SET_MODE(m)
+                if m.target_system == self.cfg.sysid
+                    && self.shared.ignore_land.load(Ordering::Acquire)
+                    && m.custom_mode == self.land_mode() => {}
             MavMessage::COMMAND_LONG(c) if self.for_us(c.target_system, c.target_component) => {
                 let result =
                     self.on_command(c.command, [c.param1, c.param2, c.param3], c.param2, now);
@@ -909,13 +926,18 @@ impl Emulator {
         });
     }
 
+    /// The custom mode DO_SET_MODE's param2/param3 ask for.
+    fn custom_mode_param(&self, p2: f32, p3: f32) -> u32 {
+        match self.cfg.personality {
+            Personality::Px4 => ((p2 as u32) << 16) | ((p3 as u32) << 24),
+            Personality::Ardupilot => p2 as u32,
+        }
+    }
+
     fn on_command(&mut self, cmd: MavCmd, p: [f32; 3], p2: f32, now: f64) -> MavResult {
         match cmd {
             MavCmd::MAV_CMD_DO_SET_MODE => {
-                let custom = match self.cfg.personality {
-                    Personality::Px4 => ((p[1] as u32) << 16) | ((p[2] as u32) << 24),
-                    Personality::Ardupilot => p[1] as u32,
-                };
+                let custom = self.custom_mode_param(p[1], p[2]);
                 self.request_mode(custom, now)
             }
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {

@@ -13,7 +13,7 @@
 //! | link silent, mode changes refused | emulated autopilot (nothing in, nothing out; DO_SET_MODE denied) |
 //! | servo silent, servo overload | emulated XH430 (no status packets; Hardware Error Status bit 5 latched) |
 //! | wind gust, thrust loss, payload | the plant (extra wind; k_F, k_M scaled; a mass at the end effector) |
-//! | heartbeat silent, LAND refused | emulated autopilot (no HEARTBEAT, the rest flows; DO_SET_MODE to LAND denied) |
+//! | heartbeat silent, LAND refused / ignored | emulated autopilot (no HEARTBEAT, the rest flows; DO_SET_MODE to LAND denied / dropped unanswered) |
 //! | Motive clock step | emulated Motive's clock (`MotiveConfig::clock_steps`, at the step's instant) |
 //!
 //! An empty schedule changes nothing: no emulator setting is touched, so a fault-free run is
@@ -61,6 +61,9 @@ pub enum FaultKind {
     /// The autopilot denies LAND (DO_SET_MODE to its land mode): a firmware that refuses the
     /// mode in this state. Its own failsafes still land.
     RefuseLand,
+    /// The autopilot drops a LAND request without an answer (no COMMAND_ACK, no mode change).
+    /// Its own failsafes still land.
+    IgnoreLand,
 }
 
 impl FaultKind {
@@ -88,6 +91,7 @@ impl FaultKind {
             FaultKind::MocapClockStep { step_s } => format!("Motive clock step {step_s:+} s"),
             FaultKind::HeartbeatSilent => "autopilot heartbeat silent".into(),
             FaultKind::RefuseLand => "LAND refused".into(),
+            FaultKind::IgnoreLand => "LAND ignored".into(),
         }
     }
 }
@@ -128,6 +132,7 @@ pub struct FaultState {
     pub refuse_mode_changes: bool,
     pub heartbeat_silent: bool,
     pub refuse_land: bool,
+    pub ignore_land: bool,
     pub servos_silent: BTreeSet<u8>,
     pub servos_overloaded: BTreeSet<u8>,
     pub wind_w_m_s: [f64; 3],
@@ -148,6 +153,7 @@ impl Default for FaultState {
             refuse_mode_changes: false,
             heartbeat_silent: false,
             refuse_land: false,
+            ignore_land: false,
             servos_silent: BTreeSet::new(),
             servos_overloaded: BTreeSet::new(),
             wind_w_m_s: [0.0; 3],
@@ -212,6 +218,7 @@ impl FaultSchedule {
                 FaultKind::Payload { mass_kg } => s.payload_kg += mass_kg.max(0.0),
                 FaultKind::HeartbeatSilent => s.heartbeat_silent = true,
                 FaultKind::RefuseLand => s.refuse_land = true,
+                FaultKind::IgnoreLand => s.ignore_land = true,
                 // Applied by the emulated Motive on its own clock (`clock_steps`), at the
                 // step's instant rather than at frame boundaries.
                 FaultKind::MocapClockStep { .. } => {}

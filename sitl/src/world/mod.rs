@@ -602,6 +602,7 @@ impl SimWorld {
         self.fc.set_refuse_mode_changes(st.refuse_mode_changes);
         self.fc.set_heartbeat_silent(st.heartbeat_silent);
         self.fc.set_refuse_land(st.refuse_land);
+        self.fc.set_ignore_land(st.ignore_land);
         {
             let mut bus = self.servo.bus();
             for id in st.servos_silent.union(&old.servos_silent) {

@@ -819,6 +819,36 @@ fn given_mocap_lost_and_the_autopilot_refusing_land_then_the_companion_descends_
     );
 }
 
+#[test]
+fn given_the_autopilot_ignoring_land_then_its_own_setpoint_loss_failsafe_lands_it() {
+    // LAND dropped unanswered. The companion waits for the ACK (3 × 0.5 s per attempt, wall
+    // time) and streams nothing meanwhile (a LAND means "stop commanding attitude"), so the
+    // autopilot's COM_OF_LOSS_T (1 s) fires first and lands it; the heartbeat then shows
+    // AUTO.LAND, which is what the companion asked for, so it does not fly its own descent.
+    let r = fly(
+        &scenario("ignore-land", 10.0),
+        FaultSchedule::single(0.0, 1e9, FaultKind::IgnoreLand),
+        "ignore-land",
+    );
+    r.check_common();
+    assert!(
+        r.f.autopilot_failsafes
+            .iter()
+            .any(|x| x.contains("offboard control lost")),
+        "{:?}",
+        r.f.autopilot_failsafes
+    );
+    assert!(!r.has("land_refused"), "{:?}", r.failsafes());
+    assert!(!r.has("pilot_takeover"), "{:?}", r.failsafes());
+    r.check_landed();
+    r.row(
+        "20",
+        "autopilot ignores LAND (no ACK, mission end)",
+        "none of ours: setpoints stop while the ACK is awaited → the autopilot's COM_OF_LOSS_T → LAND",
+        "landed by the autopilot's failsafe, disarmed",
+    );
+}
+
 /// A model the companion must refuse before anything moves: `wire::run` fails with the
 /// policy error, before the link opens (so nothing armed) and before a log was created.
 fn assert_refused(tag: &str, onnx: &[u8], json: Option<String>, expect: &str) {
