@@ -288,9 +288,16 @@ fn given_frames_from_other_ids_then_the_link_and_the_autopilot_count_and_ignore_
     // The same attitude frame from (1, 1) is taken: the filter, not the frame, made the
     // difference. Unsigned, ids are all there is: a sender with the autopilot's ids *is* the
     // autopilot, and even becomes Osprey's peer — what signing (above) is for.
-    r.send_to(&unsigned(1, 1, &rolled), to_link).unwrap();
-    wait_until("the (1, 1) frame", || link.telemetry().attitude.is_some());
-    assert_eq!(link.peer(), Some(r.local_addr().unwrap()));
+    // (Sent until it shows: the emulator greets a peer it (re)learns with a heartbeat, and
+    // that one may land just after the spoofed frame and win the peer back — a race seen
+    // here on every run for a while.)
+    let rogue_addr = r.local_addr().unwrap();
+    wait_until("the (1, 1) frame to make the rogue the peer", || {
+        r.send_to(&unsigned(1, 1, &rolled), to_link).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        link.peer() == Some(rogue_addr)
+    });
+    assert!(link.telemetry().attitude.is_some());
 }
 
 /// Sends `msg` from the GCS (255, 190) to Osprey's GCS port.
