@@ -222,7 +222,12 @@ fn fly_and_step(s: &Setup, realtime: bool, trigger_bytes: u64, spec: &str) -> Ou
     for want in ["mission complete: landing", "disarmed: mission done"] {
         assert!(
             log.events.iter().any(|e| e.msg.message.contains(want)),
-            "no {want:?} in the log"
+            "no {want:?} in the log; scorecard {card}; events: {:?}",
+            log.events
+                .iter()
+                .filter(|e| !e.msg.message.starts_with("arm Joints"))
+                .map(|e| format!("{:.2} {}: {}", e.msg.t_s, e.msg.name, e.msg.message))
+                .collect::<Vec<_>>()
         );
     }
     Outcome {

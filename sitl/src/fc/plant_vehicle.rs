@@ -278,13 +278,24 @@ impl PlantVehicle {
         let g = self.plant.env().gravity_m_s2;
         let a_z = (s.vel_w_m_s.z - vz_before) / h;
         let cos_tilt = (s.att_bw * Vector3::z()).z;
-        // Only near hover: a free fall or a hard climb says little about the hover thrust.
-        if cos_tilt < 0.8 || !(g + a_z).is_finite() || (a_z.abs() > 0.5 * g) {
+        // Only near a steady hover: level, slow rates, thrust off its limits, small vertical
+        // acceleration. Elsewhere the motors do not deliver the commanded collective (the
+        // mixer gives attitude priority, the rotors lag) and the quotient is biased: a
+        // starved real-time run (a loaded machine) once drove it to twice the mass, and the
+        // LAND that followed climbed to 5 m.
+        let steady = cos_tilt > 0.97
+            && s.rate_b_rad_s.norm() < 0.5
+            && (0.1..0.9).contains(&u)
+            && a_z.abs() < 0.2 * g
+            && s.vel_w_m_s.z.abs() < 1.0;
+        if !steady || !(g + a_z).is_finite() {
             return;
         }
         let m = self.inner.thrust_model().thrust_n(u) * cos_tilt / (g + a_z);
         let k = (h / self.cfg.hover_estimator_tau_s).min(1.0);
-        let (lo, hi) = (0.5 * self.cfg.hover_mass_kg, 2.0 * self.cfg.hover_mass_kg);
+        // Bounded so that the vertical-rate loop's integrator (± 0.3 g) can still correct a
+        // wrong estimate: a LAND from a 1.3× estimate descends, it does not climb.
+        let (lo, hi) = (0.7 * self.cfg.hover_mass_kg, 1.3 * self.cfg.hover_mass_kg);
         self.hover_mass_est_kg =
             (self.hover_mass_est_kg + k * (m - self.hover_mass_est_kg)).clamp(lo, hi);
     }

@@ -773,7 +773,11 @@ fn given_the_autopilot_refusing_land_then_the_companion_retries_and_flies_the_de
             fastest = fastest.max(-vz);
         }
     }
-    assert!(fastest < 0.45, "descended at up to {fastest:.3} m/s");
+    // Twice the 0.3 m/s reference at most (the law's transient as the reference starts to
+    // sink at once), and a touchdown at about the reference rate.
+    assert!(fastest < 0.6, "descended at up to {fastest:.3} m/s");
+    let td = r.f.touchdown.unwrap();
+    assert!(td.speed_m_s < 0.45, "touchdown at {:.3} m/s", td.speed_m_s);
     r.check_landed();
     r.row(
         "18",
