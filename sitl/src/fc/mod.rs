@@ -233,6 +233,9 @@ struct Shared {
     silent: AtomicBool,
     /// Fault injection: every mode change the companion asks for is denied.
     refuse_modes: AtomicBool,
+    heartbeat_silent: AtomicBool,
+    refuse_land: AtomicBool,
+    ignore_land: AtomicBool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -322,6 +325,9 @@ impl FlightController {
             stop: AtomicBool::new(false),
             silent: AtomicBool::new(false),
             refuse_modes: AtomicBool::new(false),
+            heartbeat_silent: AtomicBool::new(false),
+            refuse_land: AtomicBool::new(false),
+            ignore_land: AtomicBool::new(false),
         });
         let sock = Arc::new(sock);
         let core = Arc::new(Mutex::new(Emulator::new(
@@ -365,6 +371,26 @@ impl FlightController {
     /// change mode.
     pub fn set_refuse_mode_changes(&self, refuse: bool) {
         self.shared.refuse_modes.store(refuse, Ordering::Release);
+    }
+
+    /// Fault injection: while set, no HEARTBEAT goes out (not even on a mode or arming
+    /// change); streams, ACKs and STATUSTEXT flow as usual.
+    pub fn set_heartbeat_silent(&self, silent: bool) {
+        self.shared
+            .heartbeat_silent
+            .store(silent, Ordering::Release);
+    }
+
+    /// Fault injection: while set, a request for the land mode (DO_SET_MODE / SET_MODE) is
+    /// denied. The autopilot's own failsafes still land.
+    pub fn set_refuse_land(&self, refuse: bool) {
+        self.shared.refuse_land.store(refuse, Ordering::Release);
+    }
+
+    /// Fault injection: while set, a request for the land mode is dropped unanswered (no
+    /// COMMAND_ACK, no mode change). The autopilot's own failsafes still land.
+    pub fn set_ignore_land(&self, ignore: bool) {
+        self.shared.ignore_land.store(ignore, Ordering::Release);
     }
 
     /// The emulator's clock, s (wall: since spawn; simulated: as advanced).
@@ -783,6 +809,15 @@ impl Emulator {
                 }
                 self.shared.setpoint_cv.notify_all();
             }
+            MavMessage::COMMAND_LONG(c)
+                if self.for_us(c.target_system, c.target_component)
+                    && c.command == MavCmd::MAV_CMD_DO_SET_MODE
+                    && self.shared.ignore_land.load(Ordering::Acquire)
+                    && self.custom_mode_param(c.param2, c.param3) == self.land_mode() => {}
+            MavMessage::SET_MODE(m)
+                if m.target_system == self.cfg.sysid
+                    && self.shared.ignore_land.load(Ordering::Acquire)
+                    && m.custom_mode == self.land_mode() => {}
             MavMessage::COMMAND_LONG(c) if self.for_us(c.target_system, c.target_component) => {
                 let result =
                     self.on_command(c.command, [c.param1, c.param2, c.param3], c.param2, now);
@@ -891,13 +926,18 @@ impl Emulator {
         });
     }
 
+    /// The custom mode DO_SET_MODE's param2/param3 ask for.
+    fn custom_mode_param(&self, p2: f32, p3: f32) -> u32 {
+        match self.cfg.personality {
+            Personality::Px4 => ((p2 as u32) << 16) | ((p3 as u32) << 24),
+            Personality::Ardupilot => p2 as u32,
+        }
+    }
+
     fn on_command(&mut self, cmd: MavCmd, p: [f32; 3], p2: f32, now: f64) -> MavResult {
         match cmd {
             MavCmd::MAV_CMD_DO_SET_MODE => {
-                let custom = match self.cfg.personality {
-                    Personality::Px4 => ((p[1] as u32) << 16) | ((p[2] as u32) << 24),
-                    Personality::Ardupilot => p[1] as u32,
-                };
+                let custom = self.custom_mode_param(p[1], p[2]);
                 self.request_mode(custom, now)
             }
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
@@ -926,6 +966,13 @@ impl Emulator {
     }
 
     fn request_mode(&mut self, custom: u32, now: f64) -> MavResult {
+        if self.shared.refuse_land.load(Ordering::Acquire)
+            && custom == self.land_mode()
+            && custom != self.mode()
+        {
+            self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "Land mode denied");
+            return MavResult::MAV_RESULT_DENIED;
+        }
         if self.shared.refuse_modes.load(Ordering::Acquire) && custom != self.mode() {
             self.statustext(
                 MavSeverity::MAV_SEVERITY_CRITICAL,
@@ -1139,6 +1186,9 @@ impl Emulator {
 
     fn send_heartbeat(&mut self) {
         self.next_hb_s = self.now_s + self.cfg.heartbeat_period.as_secs_f64();
+        if self.shared.heartbeat_silent.load(Ordering::Acquire) {
+            return;
+        }
         let (mode, armed) = {
             let o = lock(&self.shared.obs);
             (o.mode, o.armed)
