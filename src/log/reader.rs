@@ -366,6 +366,59 @@ impl<'a> Iterator for Records<'a> {
     }
 }
 
+/// Every record of an MCAP file read from `src` as it goes (one chunk in memory at a time),
+/// with the same checks as [`Records`]: chunk CRCs, the record length limit, attachments
+/// skipped. For passes over a whole log that need no random access (`log::sitl::append`
+/// copies a 30-minute log without holding its ~250 MB).
+pub(crate) struct StreamRecords<R> {
+    src: R,
+    reader: LinearReader,
+}
+
+impl<R: std::io::Read> StreamRecords<R> {
+    pub(crate) fn new(src: R) -> Self {
+        let limit = usize::try_from(MAX_CHUNK_UNCOMPRESSED).unwrap_or(usize::MAX);
+        Self {
+            src,
+            reader: LinearReader::new_with_options(
+                LinearReaderOptions::default()
+                    .with_skip_end_magic(true)
+                    .with_validate_chunk_crcs(true)
+                    .with_record_length_limit(limit),
+            ),
+        }
+    }
+}
+
+impl<R: std::io::Read> Iterator for StreamRecords<R> {
+    type Item = mcap::McapResult<Record<'static>>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while let Some(event) = self.reader.next_event() {
+            match event {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let buf = self.reader.insert(need);
+                    match self.src.read(buf) {
+                        // 0 tells the reader the file ended.
+                        Ok(n) => self.reader.notify_read(n),
+                        Err(e) => {
+                            self.reader.notify_read(0);
+                            return Some(Err(mcap::McapError::Io(e)));
+                        }
+                    }
+                }
+                Ok(LinearReadEvent::Record { opcode, .. })
+                    if opcode == mcap::records::op::ATTACHMENT => {}
+                Ok(LinearReadEvent::Record { data, opcode }) => {
+                    return Some(mcap::parse_record(opcode, data).map(Record::into_owned));
+                }
+                Err(e) => return Some(Err(e)),
+            }
+        }
+        None
+    }
+}
+
 /// The largest uncompressed chunk the reader accepts. Osprey's writer closes a chunk at
 /// about 4 MiB (`LogOptions::chunk_size_bytes`); a header claiming more than this is corrupt.
 pub const MAX_CHUNK_UNCOMPRESSED: u64 = 256 << 20;

@@ -25,7 +25,6 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use mcap::read::{ChunkFlattener, Options};
 use mcap::records::{MessageHeader, Metadata, Record};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::{Deserialize, Deserializer, Serialize};
@@ -251,10 +250,17 @@ pub fn parse_metadata(
 /// Add the simulator's records to the closed log at `path` (see the module docs). The file
 /// is replaced only once the new one is complete.
 pub fn append(path: &Path, rec: &SitlRecord<'_>) -> Result<(), AppendError> {
-    let bytes = std::fs::read(path).map_err(|source| AppendError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    // Streamed, twice: the log of a long flight is hundreds of MB, and holding it here made
+    // a 30-minute wire SITL end at 190 MB of RSS (the soak's memory check).
+    let open = || {
+        File::open(path)
+            .map(std::io::BufReader::new)
+            .map(super::reader::StreamRecords::new)
+            .map_err(|source| AppendError::Read {
+                path: path.to_path_buf(),
+                source,
+            })
+    };
     let merr = |what: &str| {
         let path = path.to_path_buf();
         let what = what.to_string();
@@ -264,12 +270,8 @@ pub fn append(path: &Path, rec: &SitlRecord<'_>) -> Result<(), AppendError> {
     let mut offset_ns: Option<i128> = None;
     let mut library = String::new();
     let mut profile = String::new();
-    for r in ChunkFlattener::new_with_options(
-        &bytes,
-        Options::IgnoreEndMagic | Options::ValidateChunkCrcs,
-    )
-    .map_err(merr("not MCAP"))?
-    {
+    // The header and the `osprey` metadata are the first records the writer puts down.
+    for r in open()? {
         match r.map_err(merr("unreadable record"))? {
             Record::Header(h) => {
                 library = h.library;
@@ -280,6 +282,7 @@ pub fn append(path: &Path, rec: &SitlRecord<'_>) -> Result<(), AppendError> {
                     .metadata
                     .get("clock_offset_ns")
                     .and_then(|v| v.parse().ok());
+                break;
             }
             _ => {}
         }
@@ -308,12 +311,7 @@ pub fn append(path: &Path, rec: &SitlRecord<'_>) -> Result<(), AppendError> {
     let mut max_schema = 0u16;
     let mut max_channel = 0u16;
     let mut seq = 0u32;
-    for r in ChunkFlattener::new_with_options(
-        &bytes,
-        Options::IgnoreEndMagic | Options::ValidateChunkCrcs,
-    )
-    .map_err(merr("not MCAP"))?
-    {
+    for r in open()? {
         match r.map_err(merr("unreadable record"))? {
             Record::Schema { header, data } => {
                 max_schema = max_schema.max(header.id);
