@@ -26,9 +26,23 @@ fn emulator(initial: [f64; 2]) -> EmulatedBus {
     .unwrap()
 }
 
+/// Runs `osprey ARGS --config C`, C giving the bus exchange 250 ms instead of the vehicle's
+/// 20 ms: the emulated servos answer from a thread on a shared (and, on CI, occasionally
+/// paused) machine, and a late answer there is not what these tests are about (timeouts are
+/// tested in `dynamixel_pty.rs`; the silent servo below is still named, only later).
 fn osprey(args: &[&str]) -> Output {
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli_arm");
+    std::fs::create_dir_all(&dir).unwrap();
+    // One file per call: the tests run in parallel, and a file rewritten under a reader
+    // would read empty.
+    static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let config = dir.join(format!("pty-bus-{n}.toml"));
+    std::fs::write(&config, "[arm]\ntimeout_ms = 250\n").unwrap();
     Command::new(env!("CARGO_BIN_EXE_osprey"))
         .args(args)
+        .arg("--config")
+        .arg(&config)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .expect("run osprey")
