@@ -67,6 +67,21 @@ fn policy() -> ArmPolicy {
     ArmPolicy::from_bytes(&bytes, spec, Path::new("bench.onnx")).expect("policy loads")
 }
 
+/// The arm state of call `k`: pitch and shoulder wobble by up to 63 mrad so that no two
+/// consecutive calls see the same input. Also returns the wobble.
+fn wobbling(k: u32, joint_limits: osprey::arm::JointLimits) -> (ArmState, f64) {
+    let wobble = f64::from(k % 64) * 1e-3;
+    let state = ArmState {
+        pitch_rad: 0.01 + wobble,
+        pitch_rate_rad_s: 0.0,
+        joints: JointAngles::new(4.71 + wobble, 0.2),
+        joint_rates_rad_s: [0.0; 2],
+        target_xz_m: [0.15, -0.12],
+        joint_limits,
+    };
+    (state, wobble)
+}
+
 fn inference(c: &mut Criterion) {
     let mut p = policy();
     // 64 observations, cycled: inputs change every call.
@@ -89,15 +104,7 @@ fn inference(c: &mut Criterion) {
     c.bench_function("policy_observe_and_act", |b| {
         b.iter(|| {
             k = k.wrapping_add(1);
-            let wobble = f64::from(k % 64) * 1e-3;
-            let state = ArmState {
-                pitch_rad: 0.01 + wobble,
-                pitch_rate_rad_s: 0.0,
-                joints: JointAngles::new(4.71 + wobble, 0.2),
-                joint_rates_rad_s: [0.0; 2],
-                target_xz_m: [0.15, -0.12],
-                joint_limits: p.spec().joint_limits.limits(),
-            };
+            let (state, _) = wobbling(k, p.spec().joint_limits.limits());
             let obs = Observation::build(ObservationKind::Paper, &arm, &state).expect("finite");
             black_box(p.act(black_box(&obs), [4.71, 0.0]).expect("inference"))
         })
@@ -118,15 +125,7 @@ fn shipped(c: &mut Criterion) {
     c.bench_function("shipped_policy_observe_and_act", |b| {
         b.iter(|| {
             k = k.wrapping_add(1);
-            let wobble = f64::from(k % 64) * 1e-3;
-            let state = ArmState {
-                pitch_rad: 0.01 + wobble,
-                pitch_rate_rad_s: 0.0,
-                joints: JointAngles::new(4.71 + wobble, 0.2),
-                joint_rates_rad_s: [0.0; 2],
-                target_xz_m: [0.15, -0.12],
-                joint_limits: limits,
-            };
+            let (state, wobble) = wobbling(k, limits);
             let obs = Observation::build(kind, &arm, &state).expect("finite");
             black_box(
                 p.act(black_box(&obs), [4.71 + wobble, 0.2])

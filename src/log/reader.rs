@@ -209,7 +209,7 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<FlightLogData, ReadError>
         ),
         None => (bytes, None),
     };
-    let reader = Records::new(bytes);
+    let reader = StreamRecords::new(bytes);
 
     let mut d = FlightLogData::default();
     let mut library = String::new();
@@ -314,62 +314,12 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<FlightLogData, ReadError>
     Ok(d)
 }
 
-/// Every record of an in-memory MCAP file, chunks unpacked and their CRCs checked: the
-/// mcap crate's `ChunkFlattener` loop, plus the record length limit it does not expose —
-/// without one, a corrupt length inside a compressed chunk makes the crate reserve that
-/// many bytes (8·10¹⁸ in a property test) and the allocation failure aborts the process.
-struct Records<'a> {
-    buf: &'a [u8],
-    reader: LinearReader,
-}
-
-impl<'a> Records<'a> {
-    fn new(buf: &'a [u8]) -> Self {
-        let limit = usize::try_from(MAX_CHUNK_UNCOMPRESSED).unwrap_or(usize::MAX);
-        Self {
-            buf,
-            reader: LinearReader::new_with_options(
-                LinearReaderOptions::default()
-                    .with_skip_end_magic(true)
-                    .with_validate_chunk_crcs(true)
-                    .with_record_length_limit(limit),
-            ),
-        }
-    }
-}
-
-impl<'a> Iterator for Records<'a> {
-    type Item = mcap::McapResult<Record<'a>>;
-
-    fn next(&mut self) -> Option<Self::Item> {
-        while let Some(event) = self.reader.next_event() {
-            match event {
-                Ok(LinearReadEvent::ReadRequest(need)) => {
-                    let len = need.min(self.buf.len());
-                    let (now, rest) = self.buf.split_at(len);
-                    self.reader.insert(len).copy_from_slice(now);
-                    self.reader.notify_read(len);
-                    self.buf = rest;
-                }
-                // Attachments are skipped unparsed: Osprey writes none, and mcap 0.26's
-                // parser slices `body[header_len..len - 4]` without a check, which panics on
-                // a short one (the `mcap_reader` fuzz target's first crash).
-                Ok(LinearReadEvent::Record { opcode, .. })
-                    if opcode == mcap::records::op::ATTACHMENT => {}
-                Ok(LinearReadEvent::Record { data, opcode }) => {
-                    return Some(mcap::parse_record(opcode, data).map(Record::into_owned));
-                }
-                Err(e) => return Some(Err(e)),
-            }
-        }
-        None
-    }
-}
-
-/// Every record of an MCAP file read from `src` as it goes (one chunk in memory at a time),
-/// with the same checks as [`Records`]: chunk CRCs, the record length limit, attachments
-/// skipped. For passes over a whole log that need no random access (`log::sitl::append`
-/// copies a 30-minute log without holding its ~250 MB).
+/// Every record of an MCAP file read from `src` as it goes (one chunk in memory at a time;
+/// `&[u8]` for a file already in memory), chunks unpacked and their CRCs checked: the mcap
+/// crate's `ChunkFlattener` loop, plus the record length limit it does not expose — without
+/// one, a corrupt length inside a compressed chunk makes the crate reserve that many bytes
+/// (8·10¹⁸ in a property test) and the allocation failure aborts the process. Streaming lets
+/// `log::sitl::append` copy a 30-minute log without holding its ~250 MB.
 pub(crate) struct StreamRecords<R> {
     src: R,
     reader: LinearReader,
@@ -407,6 +357,9 @@ impl<R: std::io::Read> Iterator for StreamRecords<R> {
                         }
                     }
                 }
+                // Attachments are skipped unparsed: Osprey writes none, and mcap 0.26's
+                // parser slices `body[header_len..len - 4]` without a check, which panics on
+                // a short one (the `mcap_reader` fuzz target's first crash).
                 Ok(LinearReadEvent::Record { opcode, .. })
                     if opcode == mcap::records::op::ATTACHMENT => {}
                 Ok(LinearReadEvent::Record { data, opcode }) => {
