@@ -34,8 +34,17 @@
 //!   the event, Δm the true change), and stays within that band until the next event; the
 //!   worst over the events. It measures adaptation speed independently of any steady bias in
 //!   m̂ (which absorbs unmodelled forces along thrust). `null` as above.
-//! * `latency_p50_us`, `latency_p99_us` — mocap time of validity → setpoint on the wire
-//!   (`wire` and `real` modes); `null` in `fast` mode, which has no wire.
+//! * `latency_p50_us`, `latency_p99_us` — the companion's own delay: NatNet datagram
+//!   *read* → SET_ATTITUDE_TARGET *written* to the link, per setpoint sent on a tick with a
+//!   frame (`wire` and `real` modes); `null` in `fast` mode, which has no wire. It does not
+//!   include how old the data was when it was read — that is the next two keys.
+//! * `mocap_age_p50_ms`, `mocap_age_p99_ms` — the age of the data each command came from:
+//!   camera mid-exposure of the newest vehicle frame (Motive's latency ticks, counted back
+//!   from the kernel's arrival stamp) → SET_ATTITUDE_TARGET written, per setpoint sent.
+//!   Motive's own latency, the network, the time the datagram queued on the socket and the
+//!   companion's processing are all in it; `null` in `fast` mode.
+//! * `queue_delay_p99_us` — kernel arrival → read of the frame each tick acted on: a reader
+//!   that falls behind its stream shows here first; `null` in `fast` mode.
 //! * `frames_rx`, `frames_dropped` — mocap frames given to the estimator; frames lost or
 //!   refused by it (non-finite, out of order, gated).
 //! * `setpoints_tx` — attitude + thrust setpoints sent to the autopilot.
@@ -85,6 +94,12 @@ pub struct Scorecard {
     pub mass_step_settle_s: Option<f64>,
     pub latency_p50_us: Option<f64>,
     pub latency_p99_us: Option<f64>,
+    #[serde(default)]
+    pub mocap_age_p50_ms: Option<f64>,
+    #[serde(default)]
+    pub mocap_age_p99_ms: Option<f64>,
+    #[serde(default)]
+    pub queue_delay_p99_us: Option<f64>,
     pub frames_rx: u64,
     pub frames_dropped: u64,
     pub setpoints_tx: u64,
@@ -126,6 +141,9 @@ impl Scorecard {
             ("mass_step_settle_s", o(self.mass_step_settle_s)),
             ("latency_p50_us", o(self.latency_p50_us)),
             ("latency_p99_us", o(self.latency_p99_us)),
+            ("mocap_age_p50_ms", o(self.mocap_age_p50_ms)),
+            ("mocap_age_p99_ms", o(self.mocap_age_p99_ms)),
+            ("queue_delay_p99_us", o(self.queue_delay_p99_us)),
             ("frames_rx", self.frames_rx.to_string()),
             ("frames_dropped", self.frames_dropped.to_string()),
             ("setpoints_tx", self.setpoints_tx.to_string()),
@@ -184,8 +202,12 @@ pub struct FlightSetup {
 pub struct FlightCounts {
     /// When the take-off began, flight clock, s.
     pub flying_from_s: Option<f64>,
-    /// Mocap time of validity → setpoint on the wire, µs, one per setpoint.
+    /// NatNet datagram read → setpoint written, µs, one per setpoint.
     pub latency_us: Vec<f64>,
+    /// Camera mid-exposure → setpoint written, ms, one per setpoint.
+    pub mocap_age_ms: Vec<f64>,
+    /// Kernel arrival → read of each tick's frame, µs.
+    pub queue_delay_us: Vec<f64>,
     pub frames_rx: u64,
     pub frames_dropped: u64,
     pub setpoints_tx: u64,
@@ -308,6 +330,9 @@ pub fn score_flight(
         mass_step_settle_s: step_settle,
         latency_p50_us: percentile(&counts.latency_us, 50.0),
         latency_p99_us: percentile(&counts.latency_us, 99.0),
+        mocap_age_p50_ms: percentile(&counts.mocap_age_ms, 50.0),
+        mocap_age_p99_ms: percentile(&counts.mocap_age_ms, 99.0),
+        queue_delay_p99_us: percentile(&counts.queue_delay_us, 99.0),
         frames_rx: counts.frames_rx,
         frames_dropped: counts.frames_dropped,
         setpoints_tx: counts.setpoints_tx,
@@ -512,6 +537,9 @@ mod tests {
             mass_step_settle_s: None,
             latency_p50_us: None,
             latency_p99_us: None,
+            mocap_age_p50_ms: None,
+            mocap_age_p99_ms: None,
+            queue_delay_p99_us: None,
             frames_rx: 1,
             frames_dropped: 0,
             setpoints_tx: 1,
@@ -536,6 +564,9 @@ mod tests {
             "mass_settle_s",
             "latency_p50_us",
             "latency_p99_us",
+            "mocap_age_p50_ms",
+            "mocap_age_p99_ms",
+            "queue_delay_p99_us",
             "frames_rx",
             "frames_dropped",
             "setpoints_tx",

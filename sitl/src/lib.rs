@@ -31,6 +31,7 @@ pub mod inner;
 pub mod motive;
 pub mod plant;
 pub mod servo;
+pub mod starve;
 pub mod train;
 pub mod tune;
 pub mod wire;

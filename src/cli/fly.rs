@@ -13,7 +13,7 @@ use clap::Args;
 use osprey::config::Config;
 use osprey::control::registry;
 use osprey::runtime::check::{CheckOptions, preflight};
-use osprey::runtime::mission::MissionFile;
+use osprey::runtime::mission::{MissionFile, StopOutcome};
 use osprey::runtime::run::{RunOptions, fly};
 use osprey::time::MonotonicClock;
 
@@ -112,6 +112,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
             on_tick: None,
             arm_cycle_wait: osprey::runtime::run::ARM_CYCLE_WAIT,
             keep_trace: false,
+            start_delay: std::time::Duration::ZERO,
         },
     )
     .context("flight")?;
@@ -132,13 +133,46 @@ pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
     if let Some(j) = osprey::runtime::timing::jitter(
         &report.rx_wall_s,
         &report.latency_us,
-        cfg.mocap.expected_rate_hz,
+        osprey::runtime::pacer::tick_rate_hz(
+            cfg.runtime.control_rate_hz,
+            cfg.mocap.expected_rate_hz,
+        ),
         1000.0,
     ) {
         print!("{}", osprey::runtime::timing::jitter_report(&j));
     }
+    let m = &report.mocap;
+    println!(
+        "mocap: age at setpoint p50 {:.1} ms p99 {:.1} ms, queue delay p99 {:.0} µs ({} frames \
+         queued over a period); read {} datagrams: {} superseded, {} duplicates, {} out of \
+         order, {} between ticks, {} flushed at start, kernel drops {}",
+        osprey::scorecard::percentile(&report.mocap_age_ms, 50.0).unwrap_or(f64::NAN),
+        osprey::scorecard::percentile(&report.mocap_age_ms, 99.0).unwrap_or(f64::NAN),
+        osprey::scorecard::percentile(&report.queue_delay_us, 99.0).unwrap_or(f64::NAN),
+        m.queue_delay_over_period,
+        m.datagrams,
+        m.superseded,
+        m.duplicates,
+        m.out_of_order,
+        m.between_ticks,
+        m.flushed,
+        m.kernel_drops
+            .map_or_else(|| "not counted".to_string(), |d| d.to_string())
+    );
     for e in &report.errors {
         eprintln!("warning: {e}");
+    }
+    // An operator stop is never a clean exit: the mission did not finish. Say how it ended.
+    if let Some(stop) = &report.stop {
+        let by = super::signals::received().unwrap_or("the operator");
+        match stop {
+            StopOutcome::Disarmed => {
+                eprintln!("error: flight stopped by {by}: landed and disarmed");
+            }
+            StopOutcome::Abandoned(why) => eprintln!("error: flight stopped by {by}: {why}"),
+        }
+        eprintln!("log {} (closed)", report.log_path.display());
+        return Ok(ExitCode::from(EXIT_RUNTIME));
     }
     Ok(ExitCode::SUCCESS)
 }

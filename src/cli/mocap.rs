@@ -18,10 +18,10 @@ use serde_json::{Value, json};
 
 use osprey::config::{Config, MocapConfig, MocapTransport, UpAxis};
 use osprey::io::natnet::capture::{DEFAULT_PORTS, decode_capture};
-use osprey::io::natnet::monitor::StreamMonitor;
+use osprey::io::natnet::monitor::{QueueMonitor, StreamMonitor};
 use osprey::io::natnet::{
-    ClientOptions, FrameOfData, FrameTiming, ModelDefinitions, NatNetClient, NatNetVersion,
-    frame_timing, world_pose,
+    ArrivalSource, ClientOptions, FrameOfData, FrameTiming, ModelDefinitions, NatNetClient,
+    NatNetVersion, frame_timing, world_pose,
 };
 use osprey::io::pcapng::udp_datagrams;
 use osprey::time::MonotonicClock;
@@ -235,6 +235,7 @@ fn listen(a: ListenArgs) -> anyhow::Result<ExitCode> {
         "rigid_bodies": bodies,
         "vehicle_body": cfg.vehicle_body,
         "vehicle_id": client.models().rigid_body_id(&cfg.vehicle_body),
+        "arrival_stamps": client.arrival_source(),
     });
     let mut out = Out::new();
     let shown = if a.json {
@@ -251,6 +252,7 @@ fn listen(a: ListenArgs) -> anyhow::Result<ExitCode> {
         .seconds
         .map(|s| start + Duration::from_secs_f64(s.max(0.0)));
     let mut mon = StreamMonitor::default();
+    let mut queue = QueueMonitor::default();
     let mut last_report = Instant::now();
     loop {
         if a.frames.is_some_and(|n| mon.frames >= n) || end.is_some_and(|e| Instant::now() >= e) {
@@ -260,21 +262,32 @@ fn listen(a: ListenArgs) -> anyhow::Result<ExitCode> {
             e.saturating_duration_since(Instant::now())
                 .min(Duration::from_millis(500))
         });
+        // What is waiting on the sockets before this read: the queue depth a reader that
+        // keeps up holds at about one datagram.
+        let queued = client.queued_bytes();
         let Some(r) = client.recv_frame(wait)? else {
             continue;
         };
-        let models = client.models().clone();
+        let models = client.models();
         mon.add(&r.frame, r.timing.as_ref(), r.rx.as_secs_f64(), |id| {
             models.rigid_body_name(id).map(str::to_string)
         });
+        queue.add(
+            r.rx.as_secs_f64(),
+            r.queue_delay_s,
+            r.capture.map(|c| r.rx.secs_since(c)),
+            queued,
+        );
         if a.json {
             let v = frame_json(
                 &r.frame,
                 r.timing.as_ref(),
-                &models,
+                models,
                 cfg.up_axis,
                 &[
                     ("rx_s", json!(r.rx.as_secs_f64())),
+                    ("arrival_s", json!(r.arrival.as_secs_f64())),
+                    ("queue_delay_us", json!(r.queue_delay_s * 1e6)),
                     ("capture_s", json!(r.capture.map(|c| c.as_secs_f64()))),
                 ],
             );
@@ -283,7 +296,7 @@ fn listen(a: ListenArgs) -> anyhow::Result<ExitCode> {
             }
         } else if last_report.elapsed() >= Duration::from_secs(1) {
             last_report = Instant::now();
-            if !out.line(status_text(&mon, client.counters()))? {
+            if !out.line(status_text(&mon, &queue, &client))? {
                 return Ok(ExitCode::SUCCESS);
             }
         }
@@ -295,12 +308,16 @@ fn listen(a: ListenArgs) -> anyhow::Result<ExitCode> {
         "bodies": mon.bodies.values().collect::<Vec<_>>(),
         "system_latency_ms": mon.system_latency,
         "software_latency_ms": mon.software_latency,
+        "queue": queue.summary(),
+        "receive_buffer_bytes": client.receive_buffer_bytes(),
+        "kernel_drops": client.kernel_drops(),
+        "arrival_stamps": client.arrival_source(),
         "counters": client.counters(),
     });
     if a.json {
         out.line(summary)?;
     } else {
-        out.line(status_text(&mon, client.counters()))?;
+        out.line(status_text(&mon, &queue, &client))?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -326,6 +343,14 @@ fn server_text(v: &Value) -> String {
             t += &format!("\n  {:>4}  {}", b["id"], b["name"].as_str().unwrap_or("?"));
         }
     }
+    t += &format!(
+        "\narrival stamps: {}",
+        if v["arrival_stamps"] == "kernel" {
+            "kernel (SO_TIMESTAMPNS): queue delay and age are measured from arrival"
+        } else {
+            "read time (no kernel stamps on this platform): a queued frame looks fresh"
+        }
+    );
     if v["vehicle_id"].is_null() {
         t += &format!(
             "\nwarning: vehicle body {} is not among the streamed rigid bodies",
@@ -335,16 +360,47 @@ fn server_text(v: &Value) -> String {
     t
 }
 
-fn status_text(mon: &StreamMonitor, c: &osprey::io::natnet::PacketCounters) -> String {
+fn status_text(mon: &StreamMonitor, queue: &QueueMonitor, client: &NatNetClient) -> String {
+    let c = client.counters();
+    let q = queue.summary();
+    let o = |x: Option<f64>, scale: f64, digits: usize| {
+        x.map_or_else(|| "?".into(), |v| format!("{:.*}", digits, v * scale))
+    };
     let mut t = format!(
-        "frames {}  latency system {:.2} ms software {:.2} ms  dropped {}  out-of-order {}  rejected {}  foreign {}",
+        "frames {}  read {} fr/s  latency system {:.2} ms software {:.2} ms  dropped {}  \
+         duplicates {}  out-of-order {}  rejected {}  foreign {}",
         mon.frames,
+        o(q.rate_read_hz, 1.0, 1),
         mon.system_latency.mean_ms,
         mon.software_latency.mean_ms,
         c.frames_dropped,
+        c.frames_duplicate,
         c.frames_out_of_order,
         c.errors(),
         c.foreign_source
+    );
+    t += &format!(
+        "\n  queue {} B now, {} B max (buffer {})  queue delay p50 {} µs p99 {} µs max {} µs  \
+         age at read p99 {} ms  kernel drops {}  ({})",
+        queue
+            .queued_bytes_last
+            .map_or_else(|| "?".into(), |b| b.to_string()),
+        q.queued_bytes_max,
+        client
+            .receive_buffer_bytes()
+            .map_or_else(|| "?".into(), |b| format!("{b} B")),
+        o(q.queue_delay_p50_us, 1.0, 0),
+        o(q.queue_delay_p99_us, 1.0, 0),
+        o(q.queue_delay_max_us, 1.0, 0),
+        o(q.age_at_read_p99_ms, 1.0, 2),
+        client
+            .kernel_drops()
+            .map_or_else(|| "not counted".into(), |d| d.to_string()),
+        match client.arrival_source() {
+            ArrivalSource::Kernel => "arrival: kernel stamps",
+            ArrivalSource::ReadTime =>
+                "arrival: read time — no kernel stamps here, queue delay unknown",
+        }
     );
     for b in mon.bodies.values() {
         t += &format!(

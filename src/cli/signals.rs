@@ -1,13 +1,16 @@
 //! Ctrl-C / SIGTERM → a flag the runtime polls each tick (it then lands). The handler only
-//! stores to an atomic, which is async-signal-safe.
+//! stores to atomics, which is async-signal-safe.
 
 use std::sync::Arc;
 use std::sync::OnceLock;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 
 static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+/// The first signal received (0: none).
+static WHICH: AtomicI32 = AtomicI32::new(0);
 
-extern "C" fn on_signal(_: libc::c_int) {
+extern "C" fn on_signal(sig: libc::c_int) {
+    let _ = WHICH.compare_exchange(0, sig, Ordering::AcqRel, Ordering::Acquire);
     if let Some(f) = FLAG.get() {
         f.store(true, Ordering::Release);
     }
@@ -19,11 +22,21 @@ pub fn stop_flag() -> Arc<AtomicBool> {
         .get_or_init(|| Arc::new(AtomicBool::new(false)))
         .clone();
     let handler = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
-    // SAFETY: installing a handler that only performs an atomic store on a value initialised
-    // before installation (OnceLock above).
+    // SAFETY: installing a handler that only performs atomic stores on values initialised
+    // before installation (OnceLock and a static above).
     unsafe {
         libc::signal(libc::SIGINT, handler);
         libc::signal(libc::SIGTERM, handler);
     }
     f
+}
+
+/// The name of the first stop signal received, if any ("SIGINT (Ctrl-C)", "SIGTERM").
+pub fn received() -> Option<&'static str> {
+    match WHICH.load(Ordering::Acquire) {
+        0 => None,
+        libc::SIGINT => Some("SIGINT (Ctrl-C)"),
+        libc::SIGTERM => Some("SIGTERM"),
+        _ => Some("a stop signal"),
+    }
 }

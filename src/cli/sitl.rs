@@ -61,9 +61,42 @@ pub struct SitlArgs {
     /// Wire mode: where the flight log goes.
     #[arg(long, default_value = "flights")]
     pub log_dir: PathBuf,
+    /// Wire mode: the emulated Motive streams at this rate instead of the scenario's (120,
+    /// 240, 360 Hz…); the companion still ticks at `runtime.control_rate_hz`.
+    #[arg(long, value_name = "HZ")]
+    pub mocap_rate: Option<f64>,
+    /// Wire mode: every NatNet datagram is delivered twice (as to a multicast client that
+    /// Motive also unicasts to).
+    #[arg(long)]
+    pub mocap_duplicates: bool,
+    /// Wire mode, --realtime: the companion waits this long after connecting to Motive
+    /// before its first tick, while the frames queue on its socket.
+    #[arg(long, value_name = "S")]
+    pub start_delay_s: Option<f64>,
+    /// Wire mode, --realtime: starve the companion of CPU: `quota:F` (a cgroup CPU quota
+    /// of F of one core, needs root) or `busy:N` (one core shared with N busy threads).
+    #[arg(long, value_name = "quota:F|busy:N", value_parser = parse_starve)]
+    pub starve: Option<osprey_sitl::starve::Starve>,
     /// List the built-in scenarios and registered controllers, and exit.
     #[arg(long)]
     pub list: bool,
+}
+
+fn parse_starve(s: &str) -> Result<osprey_sitl::starve::Starve, String> {
+    use osprey_sitl::starve::Starve;
+    match s.split_once(':') {
+        Some(("quota", f)) => match f.parse::<f64>() {
+            Ok(fraction) if fraction > 0.0 && fraction <= 1.0 => Ok(Starve::Quota { fraction }),
+            _ => Err(format!(
+                "quota:{f}: the fraction of a core must be in (0, 1]"
+            )),
+        },
+        Some(("busy", n)) => n
+            .parse::<usize>()
+            .map(|threads| Starve::BusyNeighbours { threads })
+            .map_err(|_| format!("busy:{n}: the number of busy threads must be a whole number")),
+        _ => Err(format!("{s:?}: expected quota:F (0 < F ≤ 1) or busy:N")),
+    }
 }
 
 pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
@@ -174,6 +207,34 @@ fn is_usage(e: &FastError) -> bool {
     )
 }
 
+/// The NatNet client's side of the flight, in a line: ages, queue, what it threw away.
+fn mocap_report(r: &osprey::runtime::run::RunReport) -> String {
+    let p = |v: &[f64], q: f64| osprey::scorecard::percentile(v, q).unwrap_or(f64::NAN);
+    let m = &r.mocap;
+    format!(
+        "mocap: age at setpoint p50 {:.1} ms p99 {:.1} ms max {:.1} ms; queue delay p99 {:.0} µs \
+         ({} frames queued over a period); {} datagrams read: {} superseded, {} duplicates, \
+         {} out of order, {} between ticks, {} flushed at start; kernel drops {}; \
+         setpoints withheld stale {}; vision sent {} (too old {})\n",
+        p(&r.mocap_age_ms, 50.0),
+        p(&r.mocap_age_ms, 99.0),
+        r.mocap_age_ms.iter().copied().fold(f64::NAN, f64::max),
+        p(&r.queue_delay_us, 99.0),
+        m.queue_delay_over_period,
+        m.datagrams,
+        m.superseded,
+        m.duplicates,
+        m.out_of_order,
+        m.between_ticks,
+        m.flushed,
+        m.kernel_drops
+            .map_or_else(|| "not counted".to_string(), |d| d.to_string()),
+        r.setpoints_withheld_stale,
+        r.vision.sent,
+        r.vision.too_old
+    )
+}
+
 /// The scorecards side by side: one row per key, one column per controller.
 fn table(cards: &[&Scorecard]) -> String {
     let rows: Vec<Vec<(&str, String)>> = cards.iter().map(|c| c.rows()).collect();
@@ -222,8 +283,16 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
         },
         log_dir: args.log_dir.clone(),
         stop: super::signals::stop_flag(),
+        mocap_rate_hz: args.mocap_rate,
+        mocap_duplicates: args.mocap_duplicates,
+        start_delay: std::time::Duration::from_secs_f64(args.start_delay_s.unwrap_or(0.0).max(0.0)),
+        starve: args.starve,
         ..WireOptions::default()
     };
+    if !args.realtime && (args.starve.is_some() || args.start_delay_s.is_some()) {
+        eprintln!("error: --starve and --start-delay-s are real-time faults: add --realtime");
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
     let f = match wire::run(&scenario, base, &opts) {
         Ok(f) => f,
         Err(WireError::Fast(e)) if is_usage(&e) => {
@@ -238,7 +307,10 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
         if let Some(j) = osprey::runtime::timing::jitter(
             &f.report.rx_wall_s,
             &f.report.latency_us,
-            scenario.mocap.rate_hz,
+            osprey::runtime::pacer::tick_rate_hz(
+                base.runtime.control_rate_hz,
+                scenario.mocap.rate_hz,
+            ),
             1000.0,
         ) {
             timing.push_str(&osprey::runtime::timing::jitter_report(&j));
@@ -248,6 +320,7 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
             f.world_late_frames, f.world_frames
         ));
     }
+    timing.push_str(&mocap_report(&f.report));
     if args.json {
         println!("{}", serde_json::to_string(&f.card)?);
         eprint!("{timing}");

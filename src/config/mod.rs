@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 
 pub use sections::{
     ArmConfig, AutopilotConfig, AutopilotProfile, GuardsConfig, JointConfig, MocapConfig,
-    MocapTransport, PositionConfig, ProjectionKind, UpAxis, VehicleConfig,
+    MocapTransport, PositionConfig, ProjectionKind, RuntimeConfig, UpAxis, VehicleConfig,
 };
 
 use serde::{Deserialize, Serialize};
@@ -38,8 +38,10 @@ pub struct Config {
     pub arm: ArmConfig,
     /// Adaptive/robust position law (paper eqs. 20, 23, 27, 30): gains, mass bounds, limits, thrust model.
     pub position: PositionConfig,
-    /// Failsafe thresholds: mocap stale/lost, heartbeat, geofence, tilt, thrust, servo, policy, mass.
+    /// Failsafe thresholds: mocap stale/lost, heartbeat, geofence, tilt, thrust, servo, policy, mass, shutdown.
     pub guards: GuardsConfig,
+    /// The control loop: its rate.
+    pub runtime: RuntimeConfig,
 }
 
 /// One broken rule in a configuration: which key, what it held, what is allowed.
@@ -134,6 +136,7 @@ impl Config {
         self.arm.validate(&mut out);
         self.position.validate(&mut out);
         self.guards.validate(&mut out);
+        self.runtime.validate(&mut out);
         out
     }
 

@@ -220,6 +220,12 @@ pub const FIELDS: &[Field] = &[
         "Rate of mocap pose forwarded to the EKF (PX4 wants 30–50 Hz).",
     ),
     f(
+        "autopilot.vision_max_age_ms",
+        "ms",
+        AboveTo(0.0, 1000.0),
+        "A mocap pose older than this (now − camera mid-exposure) is never forwarded to the EKF.",
+    ),
+    f(
         "autopilot.gcs",
         "",
         Text,
@@ -591,6 +597,30 @@ pub const FIELDS: &[Field] = &[
         "s",
         AboveTo(0.0, 600.0),
         "m̂ pinned at a bound this long raises a warning event.",
+    ),
+    f(
+        "guards.loop_stall_ms",
+        "ms",
+        AboveTo(0.0, 10_000.0),
+        "Two control ticks further apart than this: the loop stalled (host starved of CPU?); a warning.",
+    ),
+    f(
+        "guards.loop_stalls_to_land",
+        "",
+        Range(1.0, 1000.0),
+        "This many loop stalls within 10 s: the companion cannot keep its loop; LAND.",
+    ),
+    f(
+        "guards.shutdown_disarm_wait_s",
+        "s",
+        Range(0.0, 600.0),
+        "After Ctrl-C / SIGTERM and its LAND, wait at most this long for the disarm (not at all once the autopilot is silent), then exit 1.",
+    ),
+    f(
+        "runtime.control_rate_hz",
+        "Hz",
+        Range(10.0, 1000.0),
+        "Control ticks per second, each on the newest mocap frame; a faster stream does not speed the loop up.",
     ),
 ];
 

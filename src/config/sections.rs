@@ -164,6 +164,8 @@ pub struct AutopilotConfig {
     pub companion_component: u8,
     /// Rate of mocap pose forwarded to the autopilot's EKF.
     pub vision_rate_hz: f64,
+    /// A mocap pose older than this (now − camera mid-exposure) is never forwarded.
+    pub vision_max_age_ms: f64,
     /// Optional GCS endpoint (e.g. QGroundControl) that Osprey routes the autopilot link to.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gcs: Option<String>,
@@ -189,6 +191,7 @@ impl Default for AutopilotConfig {
             // MAV_COMP_ID_ONBOARD_COMPUTER
             companion_component: 191,
             vision_rate_hz: 50.0,
+            vision_max_age_ms: 50.0,
             gcs: None,
             gcs_allow_setpoints: false,
             gcs_allow_commands: false,
@@ -665,6 +668,14 @@ pub struct GuardsConfig {
     pub mass_pinned_tol_kg: f64,
     /// m̂ pinned for this long: warning event (the bounds or the thrust model are wrong).
     pub mass_pinned_s: f64,
+    /// Two control ticks further apart than this: the loop stalled (warning).
+    pub loop_stall_ms: f64,
+    /// This many stalls within 10 s: the companion cannot keep its loop; LAND.
+    pub loop_stalls_to_land: u32,
+    /// After Ctrl-C / SIGTERM and the LAND it sends, wait at most this long for the disarm
+    /// (not at all once the autopilot is silent), then exit and leave the vehicle to the
+    /// autopilot's own failsafes.
+    pub shutdown_disarm_wait_s: f64,
 }
 
 impl Default for GuardsConfig {
@@ -688,6 +699,13 @@ impl Default for GuardsConfig {
             policy_failures_to_latch: 3,
             mass_pinned_tol_kg: 0.005,
             mass_pinned_s: 5.0,
+            // A LAND from a lab ceiling (3 m at PX4's 0.7 m/s, ArduPilot's 0.5 m/s) and the
+            // land detector take well under 15 s.
+            shutdown_disarm_wait_s: 30.0,
+            // As long as mocap may age before it is stale: what the autopilot flies on
+            // between two ticks is as old as the gap.
+            loop_stall_ms: 100.0,
+            loop_stalls_to_land: 3,
         }
     }
 }
@@ -729,5 +747,29 @@ impl GuardsConfig {
                 line: None,
             });
         }
+    }
+}
+
+/// The companion's control loop (`runtime::run`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// Ticks per second: each acts on the newest mocap frame. A faster stream (Motive at
+    /// 240 or 360 Hz) does not make the loop faster; a slower one makes it tick per frame.
+    pub control_rate_hz: f64,
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            // The paper's experiment: 120 Hz mocap, one tick per frame.
+            control_rate_hz: 120.0,
+        }
+    }
+}
+
+impl RuntimeConfig {
+    pub fn validate(&self, out: &mut Vec<Violation>) {
+        check_section("runtime", self, out);
     }
 }

@@ -288,6 +288,15 @@ pub struct TimingMsg {
     /// Absent when no setpoint went out this tick.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mocap_to_setpoint_us: Option<f64>,
+    /// Absent when no setpoint went out this tick.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mocap_age_ms: Option<f64>,
+    /// Absent on a tick without a frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub queue_delay_us: Option<f64>,
+    /// Absent before the first vehicle frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<i32>,
     /// Ticks the logger had dropped (queue full) before this one.
     pub log_dropped: u64,
 }
@@ -520,7 +529,7 @@ pub const CHANNELS: &[ChannelSpec] = &[
         topic: "/timing",
         schema_name: "osprey.TickTiming",
         per_tick: true,
-        doc: "per-tick compute time and mocap → setpoint latency",
+        doc: "per-tick compute time, read → setpoint latency, mocap age and queue delay",
         fields: &[
             T,
             SEQ,
@@ -528,11 +537,31 @@ pub const CHANNELS: &[ChannelSpec] = &[
             (
                 "mocap_to_setpoint_us",
                 Ty::Num,
-                "NatNet receipt → SET_ATTITUDE_TARGET sent, µs",
+                "NatNet datagram read → SET_ATTITUDE_TARGET written, µs",
+            ),
+            (
+                "mocap_age_ms",
+                Ty::Num,
+                "camera mid-exposure of the newest vehicle frame → SET_ATTITUDE_TARGET written, ms",
+            ),
+            (
+                "queue_delay_us",
+                Ty::Num,
+                "kernel arrival → read of this tick's NatNet frame, µs",
+            ),
+            (
+                "frame",
+                Ty::Int,
+                "Motive frame number of the newest vehicle frame in the estimator",
             ),
             ("log_dropped", Ty::Int, "ticks dropped by the logger so far"),
         ],
-        optional: &["mocap_to_setpoint_us"],
+        optional: &[
+            "mocap_to_setpoint_us",
+            "mocap_age_ms",
+            "queue_delay_us",
+            "frame",
+        ],
     },
     ChannelSpec {
         topic: "/events",
@@ -781,6 +810,9 @@ pub fn encode_tick(
             seq,
             compute_us: tick.timing.compute_us,
             mocap_to_setpoint_us: tick.timing.mocap_to_setpoint_us,
+            mocap_age_ms: tick.timing.mocap_age_ms,
+            queue_delay_us: tick.timing.queue_delay_us,
+            frame: tick.timing.frame,
             log_dropped,
         },
     )?;

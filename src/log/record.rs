@@ -142,8 +142,17 @@ impl PolicyStep {
 pub struct TickTiming {
     /// Time spent computing the tick, µs.
     pub compute_us: f64,
-    /// NatNet packet receipt → SET_ATTITUDE_TARGET sent, µs (`None` if nothing was sent).
+    /// NatNet datagram read → SET_ATTITUDE_TARGET written, µs (`None` if nothing was sent
+    /// or the tick had no frame).
     pub mocap_to_setpoint_us: Option<f64>,
+    /// Camera mid-exposure of the newest vehicle frame → SET_ATTITUDE_TARGET written, ms
+    /// (`None` if nothing was sent): the age of the data the command came from.
+    pub mocap_age_ms: Option<f64>,
+    /// Kernel arrival → read of this tick's frame, µs (`None` on a tick without a frame).
+    pub queue_delay_us: Option<f64>,
+    /// Motive's frame number of the newest vehicle frame the estimator holds (the one
+    /// `mocap_age_ms` is the age of).
+    pub frame: Option<i32>,
 }
 
 /// Everything logged for one control tick. Optional parts are absent when that device is
@@ -235,6 +244,9 @@ impl Tick {
             timing: TickTiming {
                 compute_us: 50.0,
                 mocap_to_setpoint_us: Some(120.0),
+                mocap_age_ms: Some(6.2),
+                queue_delay_us: Some(35.0),
+                frame: Some(4711),
             },
         }
     }

@@ -186,10 +186,19 @@ pub struct SitlMetaError {
 }
 
 /// Setup and counters from `osprey.sitl`; the latency samples come from the log's
+/// The per-tick timing samples of a log's `/timing` channel, in tick order (what the
+/// scorecard's latency, mocap-age and queue-delay percentiles are computed from).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TimingSamples {
+    pub latency_us: Vec<f64>,
+    pub mocap_age_ms: Vec<f64>,
+    pub queue_delay_us: Vec<f64>,
+}
+
 /// `/timing` channel (`latency_us`), as the companion logged them.
 pub fn parse_metadata(
     m: &BTreeMap<String, String>,
-    latency_us: Vec<f64>,
+    timing: TimingSamples,
 ) -> Result<(FlightSetup, FlightCounts), SitlMetaError> {
     let get = |k: &str| {
         m.get(k).ok_or_else(|| SitlMetaError {
@@ -234,7 +243,9 @@ pub fn parse_metadata(
         } else {
             Some(parse("flying_from_s", flying)?)
         },
-        latency_us,
+        latency_us: timing.latency_us,
+        mocap_age_ms: timing.mocap_age_ms,
+        queue_delay_us: timing.queue_delay_us,
         frames_rx: u("frames_rx")?,
         frames_dropped: u("frames_dropped")?,
         setpoints_tx: u("setpoints_tx")?,

@@ -141,10 +141,23 @@ fn latency_us(d: &FlightLogData) -> Vec<f64> {
         .collect()
 }
 
+/// Every timing sample of `/timing`, in tick order.
+fn timing_samples(d: &FlightLogData) -> sitl::TimingSamples {
+    sitl::TimingSamples {
+        latency_us: latency_us(d),
+        mocap_age_ms: d.timing.iter().filter_map(|t| t.msg.mocap_age_ms).collect(),
+        queue_delay_us: d
+            .timing
+            .iter()
+            .filter_map(|t| t.msg.queue_delay_us)
+            .collect(),
+    }
+}
+
 /// The flight's scorecard (module docs).
 pub fn scorecard(d: &FlightLogData) -> Result<ReviewCard, ReviewError> {
     if let Some(meta) = &d.sitl {
-        let (setup, counts) = sitl::parse_metadata(meta, latency_us(d))?;
+        let (setup, counts) = sitl::parse_metadata(meta, timing_samples(d))?;
         let ticks: Vec<ScoreTick> = d.sitl_ticks.iter().map(|t| t.msg.to_score()).collect();
         let truth: Vec<TruthSample> = d.sitl_truth.iter().map(|t| t.msg.to_score()).collect();
         let card = score_flight(&setup, &counts, &ticks, &truth);
@@ -250,6 +263,8 @@ fn companion_card(d: &FlightLogData) -> Result<ReviewCard, ReviewError> {
     let mut counts = FlightCounts {
         flying_from_s: ticks.iter().find(|t| t.flying).map(|t| t.t_s),
         latency_us: latency_us(d),
+        mocap_age_ms: timing_samples(d).mocap_age_ms,
+        queue_delay_us: timing_samples(d).queue_delay_us,
         frames_rx: 0,
         frames_dropped: 0,
         setpoints_tx: d.setpoint.len() as u64,

@@ -15,6 +15,7 @@
 //! | [`servo::ServoGuard`] | no good servo read for `servo_timeout_ms`; hardware error or overheat | hold the arm; stow it |
 //! | [`policy::PolicyGuard`] | policy error or non-finite action | shield this tick; latched after `policy_failures_to_latch` in a row |
 //! | [`mass::MassPinnedGuard`] | m̂ within `mass_pinned_tol_kg` of a projection bound for `mass_pinned_s` | warning |
+//! | [`stall::LoopStallGuard`] | two ticks more than `loop_stall_ms` apart (the loop itself stalled) | warning; LAND after `loop_stalls_to_land` within 10 s |
 //!
 //! A LAND, once decided, is latched: the guard that chose it may report recovery (mocap back,
 //! link back), but the vehicle keeps landing. Softer actions end when their cause does.
@@ -27,6 +28,7 @@ pub mod mass;
 pub mod mocap;
 pub mod policy;
 pub mod servo;
+pub mod stall;
 pub mod thrust;
 pub mod tilt;
 
@@ -51,6 +53,7 @@ pub enum GuardId {
     Servo,
     Policy,
     MassPinned,
+    LoopStall,
 }
 
 impl GuardId {
@@ -67,6 +70,7 @@ impl GuardId {
             GuardId::Servo => "guard.servo",
             GuardId::Policy => "guard.policy",
             GuardId::MassPinned => "guard.mass_pinned",
+            GuardId::LoopStall => "guard.loop_stall",
         }
     }
 }
@@ -268,6 +272,7 @@ pub struct Guards {
     pub servo: servo::ServoGuard,
     pub policy: policy::PolicyGuard,
     pub mass: mass::MassPinnedGuard,
+    pub stall: stall::LoopStallGuard,
 }
 
 impl Guards {
@@ -287,6 +292,7 @@ impl Guards {
             servo: servo::ServoGuard::new(g, &cfg.arm, start),
             policy: policy::PolicyGuard::new(g),
             mass: mass::MassPinnedGuard::new(g, &cfg.position),
+            stall: stall::LoopStallGuard::new(g),
         }
     }
 
@@ -305,6 +311,7 @@ impl Guards {
             flight = flight.max(v.action);
             events.extend(v.event);
         };
+        take(self.stall.update(now), events);
         take(self.mocap.update(now, input.mocap_last), events);
         take(self.heartbeat.update(now, input.heartbeat_last), events);
         take(self.geofence.update(now, &input.pos_w_m), events);

@@ -375,6 +375,19 @@ pub struct MissionContext {
     pub companion_descent: bool,
     /// Age of `pos_w_m` (now − the newest mocap sample in it), s; `f64::INFINITY` if unknown.
     pub pos_age_s: f64,
+    /// No autopilot heartbeat for `guards.heartbeat_timeout_ms`: after an operator stop the
+    /// mission then ends at once (nobody will confirm a disarm).
+    pub autopilot_silent: bool,
+}
+
+/// How a flight the operator stopped ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum StopOutcome {
+    /// Landed and disarmed within `guards.shutdown_disarm_wait_s`.
+    Disarmed,
+    /// Left to the autopilot's own failsafes: still armed when the wait ran out, or the
+    /// autopilot went silent. The text says which, for the operator.
+    Abandoned(String),
 }
 
 /// One tick of the mission.
@@ -417,6 +430,10 @@ pub struct Mission {
     /// The last fresh height, and when: a blind companion-driven descent (mocap lost too)
     /// disarms once the vehicle must be down.
     descent_seen: Option<(Stamp, f64)>,
+    /// When the operator asked to stop.
+    stop_at: Option<Stamp>,
+    shutdown_wait_s: f64,
+    stop_outcome: Option<StopOutcome>,
 }
 
 /// A position older than this is not used to see the ground, s (`guards.mocap_stale_ms`).
@@ -483,6 +500,9 @@ impl Mission {
             descent_from: None,
             descent_m_s: cfg.guards.stale_descent_m_s.max(0.05),
             descent_seen: None,
+            stop_at: None,
+            shutdown_wait_s: cfg.guards.shutdown_disarm_wait_s.max(0.0),
+            stop_outcome: None,
         }
     }
 
@@ -502,6 +522,11 @@ impl Mission {
     /// The autopilot did not engage within [`ENGAGE_TIMEOUT_S`]: the mission was aborted.
     pub fn engage_failed(&self) -> bool {
         self.engage_failed
+    }
+
+    /// After an operator stop, once the mission is done: how it ended.
+    pub fn stop_outcome(&self) -> Option<&StopOutcome> {
+        self.stop_outcome.as_ref()
     }
 
     /// The policy guard latched: the goal source is not asked again this flight.
@@ -533,6 +558,36 @@ impl Mission {
         }
         if ctx.stop_requested && self.phase == Phase::Preflight {
             self.phase = Phase::Done;
+        }
+        if ctx.stop_requested && self.stop_at.is_none() {
+            self.stop_at = Some(now);
+        }
+        // An operator stop is bounded: land, wait for the disarm so long, then hand the
+        // vehicle to the autopilot's failsafes rather than hang on (its LAND may never
+        // complete on a corrupted estimate, and a silent autopilot will never say).
+        // (LAND is always asked first: a link that lost its heartbeats may still carry it.)
+        if let (Some(at), Phase::Landing, true) = (self.stop_at, self.phase, self.land_asked) {
+            let waited = now.secs_since(at);
+            let why = if ctx.autopilot_silent {
+                Some(format!(
+                    "the autopilot is silent ({waited:.1} s after the stop): left to its \
+                     own failsafes"
+                ))
+            } else if waited >= self.shutdown_wait_s && ctx.armed {
+                Some(format!(
+                    "still armed {waited:.1} s after the stop \
+                     (guards.shutdown_disarm_wait_s = {} s): left to the autopilot's own \
+                     failsafes",
+                    self.shutdown_wait_s
+                ))
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                events.push((Level::Error, format!("operator stop: {why}")));
+                self.stop_outcome = Some(StopOutcome::Abandoned(why));
+                self.phase = Phase::Done;
+            }
         }
 
         match self.phase {
@@ -655,6 +710,9 @@ impl Mission {
             {
                 self.phase = Phase::Done;
                 events.push((Level::Info, "disarmed: mission done".into()));
+                if self.stop_at.is_some() {
+                    self.stop_outcome = Some(StopOutcome::Disarmed);
+                }
             }
         }
 
@@ -805,6 +863,7 @@ task = "stow"
             companion_descent: false,
             pos_age_s: 0.0,
             arm: None,
+            autopilot_silent: false,
         }
     }
 
@@ -1025,6 +1084,76 @@ task = "stow"
         let out = m.step(at(2.0), &c);
         assert_eq!(out.phase, Phase::Landing);
         assert_eq!(out.action, MissionAction::Land);
+    }
+
+    /// The flight of the duplicated stream: SIGTERM while the autopilot's LAND never
+    /// completes. The mission waits `shutdown_disarm_wait_s`, then ends, saying why.
+    #[test]
+    fn given_an_operator_stop_when_the_vehicle_never_disarms_then_the_wait_is_bounded() {
+        let f = MissionFile::parse(FILE, "t.toml").unwrap();
+        let cfg = Config::default();
+        let wait = cfg.guards.shutdown_disarm_wait_s;
+        let mut m = Mission::new(f, &cfg, None);
+        m.step(at(0.0), &ctx(0.0));
+        let mut c = ctx(1.0);
+        c.engaged = true;
+        c.armed = true;
+        m.step(at(0.1), &c);
+        c.stop_requested = true;
+        assert_eq!(m.step(at(240.0), &c).action, MissionAction::Land);
+        // Still armed and up: it keeps waiting until the bound…
+        assert_eq!(m.step(at(240.0 + wait - 0.01), &c).phase, Phase::Landing);
+        assert_eq!(m.stop_outcome(), None);
+        // …then ends, naming why.
+        let out = m.step(at(240.0 + wait), &c);
+        assert_eq!(out.phase, Phase::Done);
+        let Some(StopOutcome::Abandoned(why)) = m.stop_outcome() else {
+            panic!("{:?}", m.stop_outcome())
+        };
+        assert!(
+            why.contains("still armed") && why.contains("shutdown_disarm_wait_s"),
+            "{why}"
+        );
+        assert!(
+            out.events
+                .iter()
+                .any(|(l, e)| *l == Level::Error && e.contains("still armed"))
+        );
+    }
+
+    #[test]
+    fn given_an_operator_stop_when_the_autopilot_is_silent_then_the_mission_ends_at_once() {
+        let f = MissionFile::parse(FILE, "t.toml").unwrap();
+        let mut m = Mission::new(f, &Config::default(), None);
+        m.step(at(0.0), &ctx(0.0));
+        let mut c = ctx(1.0);
+        c.engaged = true;
+        c.armed = true;
+        m.step(at(0.1), &c);
+        c.stop_requested = true;
+        c.autopilot_silent = true;
+        assert_eq!(m.step(at(5.0), &c).action, MissionAction::Land);
+        assert_eq!(m.step(at(5.01), &c).phase, Phase::Done);
+        let Some(StopOutcome::Abandoned(why)) = m.stop_outcome() else {
+            panic!("{:?}", m.stop_outcome())
+        };
+        assert!(why.contains("silent"), "{why}");
+    }
+
+    #[test]
+    fn given_an_operator_stop_when_it_lands_and_disarms_then_the_outcome_says_so() {
+        let f = MissionFile::parse(FILE, "t.toml").unwrap();
+        let mut m = Mission::new(f, &Config::default(), None);
+        m.step(at(0.0), &ctx(0.0));
+        let mut c = ctx(1.0);
+        c.engaged = true;
+        c.armed = true;
+        m.step(at(0.1), &c);
+        c.stop_requested = true;
+        m.step(at(2.0), &c);
+        c.armed = false;
+        assert_eq!(m.step(at(8.0), &c).phase, Phase::Done);
+        assert_eq!(m.stop_outcome(), Some(&StopOutcome::Disarmed));
     }
 
     #[test]

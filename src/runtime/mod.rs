@@ -4,8 +4,10 @@
 pub mod check;
 pub mod guards;
 pub mod mission;
+pub mod pacer;
 pub mod policy_goals;
 pub mod run;
 pub mod sched;
 pub mod tick;
 pub mod timing;
+pub mod vision;

@@ -325,6 +325,7 @@ task = "reach"
                 guard_landing: false,
                 companion_descent: false,
                 pos_age_s: 0.0,
+                autopilot_silent: false,
                 arm: est.map(|e| ArmSense {
                     pitch_rad: crate::frames::EulerZxy::from_quaternion(&e.state.att_w_flu)
                         .pitch_rad,

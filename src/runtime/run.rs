@@ -31,26 +31,27 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::config::Config;
+use crate::config::{AutopilotProfile, Config};
 use crate::control::registry;
 use crate::estimate::MocapSample as EstSample;
 use crate::io::dynamixel::arm::Arm;
 use crate::io::mavlink::modes::external_mode_name;
-use crate::io::mavlink::{
-    AttitudeSetpoint, FlightMode, Link, LinkOptions, VisionDecimator, VisionPose,
-};
-use crate::io::natnet::{ClientOptions, NatNetClient};
+use crate::io::mavlink::{AttitudeSetpoint, FlightMode, Link, LinkOptions};
+use crate::io::natnet::{ArrivalSource, ClientOptions, NatNetClient, Received};
 use crate::log::record::{AutopilotState, BodyPose};
 use crate::log::{
     ClockEpoch, Event, FlightLog, Level, LogMetadata, LogOptions, LogSender, LogSummary,
 };
 use crate::runtime::guards::servo::ServoSample;
 use crate::runtime::mission::{
-    ArmSense, Mission, MissionAction, MissionContext, MissionFile, Phase,
+    ArmSense, Mission, MissionAction, MissionContext, MissionFile, Phase, StopOutcome,
 };
+use crate::runtime::pacer::TickPacer;
 use crate::runtime::tick::{
     ArmInput, AutopilotInput, Companion, FlightCommand, MissionInput, TickInputs, failsafe_name,
 };
+use crate::runtime::timing::Decimator;
+use crate::runtime::vision::{VisionCounts, VisionForwarder, VisionSample};
 use crate::time::{Clock, Stamp};
 
 /// How a run is set up beyond the config.
@@ -84,6 +85,10 @@ pub struct RunOptions {
     /// comparisons). Off for `osprey fly`: on a long flight they are what grows (≈ 150 B a
     /// tick, 65 MB an hour at 120 Hz); the flight log has it all anyway.
     pub keep_trace: bool,
+    /// Hold this long between bringing the devices up and the first tick (SITL fault
+    /// injection: a slow preflight that leaves seconds of frames queued on the socket, which
+    /// the loop must throw away rather than work through). Zero in flight.
+    pub start_delay: Duration,
 }
 
 /// One tick, for scorecards and comparisons.
@@ -109,13 +114,31 @@ pub struct RunReport {
     pub frames_rx: u64,
     pub frames_dropped: u64,
     pub setpoints_tx: u64,
-    /// NatNet receipt → SET_ATTITUDE_TARGET sent, µs, one per setpoint.
+    /// NatNet datagram read → SET_ATTITUDE_TARGET written, µs, one per setpoint sent on a
+    /// tick with a frame: the companion's own share of the delay.
     pub latency_us: Vec<f64>,
-    /// Wall-clock receipt time of every frame, s since the run started (the loop's jitter:
-    /// [`super::timing::jitter`]).
+    /// Camera mid-exposure of the newest vehicle frame → SET_ATTITUDE_TARGET written, ms,
+    /// one per setpoint: the age of the data each command was computed from.
+    pub mocap_age_ms: Vec<f64>,
+    /// Kernel arrival → read of the frame each tick acted on, µs (how long it queued).
+    pub queue_delay_us: Vec<f64>,
+    /// Wall-clock read time of every frame ticked on, s since the run started (the loop's
+    /// jitter: [`super::timing::jitter`]).
     pub rx_wall_s: Vec<f64>,
-    /// Receipt → outputs ready, µs, one per tick.
+    /// Read → outputs ready, µs, one per tick.
     pub compute_us: Vec<f64>,
+    /// What the NatNet client read and threw away (see [`MocapIngest`]).
+    pub mocap: MocapIngest,
+    /// Setpoints not sent because the data they came from was older than
+    /// `guards.mocap_stale_ms` when they were ready to go and no mocap guard had fired
+    /// yet (the host stalled between the tick and the send); the next tick's guard fires.
+    pub setpoints_withheld_stale: u64,
+    /// Mocap poses forwarded to the autopilot's EKF, and those that were not.
+    pub vision: VisionCounts,
+    /// Ticks more than `guards.loop_stall_ms` after the one before (`guards::stall`).
+    pub loop_stalls: u64,
+    /// After Ctrl-C / SIGTERM: how the flight ended (`None`: no stop was asked for).
+    pub stop: Option<StopOutcome>,
     pub failsafes: Vec<String>,
     pub final_phase: Option<Phase>,
     pub pilot_override: bool,
@@ -135,6 +158,34 @@ pub struct RunReport {
     /// NatNet frames whose ticks gave no plausible latency (Motive's clock stepped): stamped
     /// with the last plausible one (`PacketCounters::latency_implausible`).
     pub mocap_latency_implausible: u64,
+}
+
+/// The NatNet client's side of the run: what it read, and what it did not act on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct MocapIngest {
+    /// Datagrams found queued when the loop started, thrown away unread (frames that
+    /// arrived while the preflight and the devices came up).
+    pub flushed: u64,
+    /// Datagrams read in flight, of every kind.
+    pub datagrams: u64,
+    /// Frames read in the same drain as a newer one: never decoded.
+    pub superseded: u64,
+    /// Second copies of frames already seen (Motive's multicast + unicast, a duplicating
+    /// network), dropped.
+    pub duplicates: u64,
+    /// Frames older than one already seen, dropped.
+    pub out_of_order: u64,
+    /// Frames between ticks (a stream faster than `runtime.control_rate_hz`): fed to the
+    /// estimator, not ticked on.
+    pub between_ticks: u64,
+    /// Frames that had queued for longer than one mocap period before they were read.
+    pub queue_delay_over_period: u64,
+    /// Most bytes found queued on the client's sockets before a read (`ss -m`'s `r`).
+    pub queued_bytes_max: u64,
+    /// Datagrams the kernel dropped on a full socket queue (`None` where it is not counted).
+    pub kernel_drops: Option<u64>,
+    /// Where arrival times came from (`kernel` or, without kernel stamps, `read_time`).
+    pub arrival_source: Option<ArrivalSource>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -270,6 +321,10 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
     let (ev_tx, ev_rx) = mpsc::channel::<CmdOutcome>();
     let cmd_thread = spawn_commands(link.clone(), cmd_rx, ev_tx)?;
 
+    // (Before the companion's clock starts: its guards time a missing source from `start`.)
+    if !opts.start_delay.is_zero() {
+        std::thread::sleep(opts.start_delay);
+    }
     let controller = registry::build(&opts.controller, cfg)?;
     let start = clock.now();
     let mut companion = Companion::new(cfg, controller, start)?;
@@ -357,11 +412,22 @@ fn control_loop(
 ) -> Result<(), RunError> {
     let clock = opts.clock.as_ref();
     let profile = cfg.autopilot.profile;
-    let period = Duration::from_secs_f64(1.0 / cfg.mocap.expected_rate_hz.max(1.0));
-    // The watchdog: without a frame for two periods, tick anyway so the guards see the gap.
-    let watchdog = period * 2;
-    let mut vision = VisionDecimator::new(cfg.autopilot.vision_rate_hz);
-    let mut last_frame_number = None;
+    let control_period = Duration::from_secs_f64(1.0 / cfg.runtime.control_rate_hz.max(1.0));
+    let stream_period_s = 1.0 / cfg.mocap.expected_rate_hz.max(1.0);
+    let stale_s = cfg.guards.mocap_stale_ms * 1e-3;
+    let heartbeat_timeout_s = cfg.guards.heartbeat_timeout_ms * 1e-3;
+    // The watchdog: without a frame to tick on for two control periods, tick anyway so the
+    // guards see the gap.
+    let watchdog = control_period * 2;
+    let mut pacer = TickPacer::new(cfg.runtime.control_rate_hz, cfg.mocap.expected_rate_hz);
+    let mut vision = VisionForwarder::new(
+        cfg.autopilot.vision_rate_hz,
+        cfg.autopilot.vision_max_age_ms,
+        profile == AutopilotProfile::Px4,
+    );
+    let counters_at_start = natnet.counters().clone();
+    let mut untracked = 0u64;
+    let mut newest_frame: Option<i32> = None;
     let mut land_sent = false;
     let mut land_refusals = 0u32;
     let mut disarm_accepted = false;
@@ -373,6 +439,8 @@ fn control_loop(
     let mut log_failed = false;
     let mut compute_kept = Decimator::default();
     let mut latency_kept = Decimator::default();
+    let mut age_kept = Decimator::default();
+    let mut queue_kept = Decimator::default();
     let mut engage_failed = false;
     let flag = |f: &mut Vec<String>, what: &str| {
         if !f.iter().any(|x| x == what) {
@@ -388,6 +456,25 @@ fn control_loop(
         });
     };
 
+    // Whatever queued while the preflight and the devices came up is old news: read it
+    // all and throw it away, so the first tick acts on a frame that arrives from now on.
+    let flushed = natnet.flush()?;
+    report.mocap.flushed = u64::from(flushed.datagrams);
+    report.mocap.arrival_source = Some(natnet.arrival_source());
+    if flushed.datagrams > 0 {
+        log_event(
+            Level::Info,
+            "mocap",
+            format!(
+                "start: {} datagrams ({} frames) queued before the first tick, thrown away",
+                flushed.datagrams, flushed.new_frames
+            ),
+            clock.now(),
+        );
+    }
+    let mut last_tick = Instant::now();
+    let mut queue_warned: Option<(Instant, u64)> = None;
+
     loop {
         if let Some(max) = opts.max_duration_s {
             if wall.elapsed().as_secs_f64() > max {
@@ -397,7 +484,43 @@ fn control_loop(
                 break;
             }
         }
-        let received = natnet.recv_frame(watchdog)?;
+        // Everything queued is read; only the newest frame comes back (io::natnet::client).
+        let wait = (last_tick + watchdog).saturating_duration_since(Instant::now());
+        let received = natnet.poll_newest(wait)?;
+        let drained = natnet.last_drain();
+        report.mocap.datagrams += u64::from(drained.datagrams);
+        report.mocap.superseded += u64::from(drained.superseded);
+        report.mocap.duplicates += u64::from(drained.duplicates);
+        report.mocap.out_of_order += u64::from(drained.out_of_order);
+        if let Some(b) = drained.queued_bytes {
+            report.mocap.queued_bytes_max = report.mocap.queued_bytes_max.max(b);
+        }
+        if let Some(r) = &received {
+            report.frames_rx += 1;
+            if r.queue_delay_s > stream_period_s {
+                report.mocap.queue_delay_over_period += 1;
+                warn_queue_delay(r, stream_period_s, report, &mut queue_warned, |m| {
+                    log_event(Level::Warning, "mocap", m, clock.now())
+                });
+            }
+            if !pacer.admit(r.frame.frame_number) {
+                // A frame between ticks: the estimator takes it, the loop does not tick.
+                if let Some(s) = vehicle_sample(natnet, r).0 {
+                    companion.observe(&s);
+                    if companion.mocap_last() == Some(s.stamp) {
+                        newest_frame = Some(r.frame.frame_number);
+                    }
+                }
+                report.mocap.between_ticks += 1;
+                if let Some(tx) = &opts.on_tick {
+                    let _ = tx.send((true, false));
+                }
+                continue;
+            }
+        } else if last_tick.elapsed() < watchdog {
+            continue;
+        }
+        last_tick = Instant::now();
         // The latency starts when the datagram was read (before its decode).
         let wall_rx = received.as_ref().map_or_else(Instant::now, |r| r.rx_wall);
         if received.is_some() {
@@ -409,16 +532,10 @@ fn control_loop(
         let mut sample = None;
         let mut target = None;
         let mut rx = None;
+        let mut vision_in = None;
+        let mut queue_delay_us = None;
         if let Some(r) = &received {
             let s = natnet.sample(r);
-            if let Some(prev) = last_frame_number {
-                let gap = i64::from(s.frame_number) - i64::from(prev) - 1;
-                if gap > 0 && gap < 1000 {
-                    report.frames_dropped += gap as u64;
-                }
-            }
-            last_frame_number = Some(s.frame_number);
-            report.frames_rx += 1;
             let implausible = natnet.counters().latency_implausible;
             if implausible > report.mocap_latency_implausible {
                 report.mocap_latency_implausible = implausible;
@@ -434,17 +551,15 @@ fn control_loop(
                 );
             }
             rx = Some(s.rx);
-            let capture = s.capture.unwrap_or(s.rx);
-            match &s.vehicle {
-                Ok(p) if p.tracking_valid => {
-                    sample = Some(EstSample {
-                        stamp: capture,
-                        pos_w_m: p.pos_w_m,
-                        att_w_flu: p.q_w_flu,
-                    });
-                }
-                _ => report.frames_dropped += 1,
+            queue_delay_us = Some(r.queue_delay_s * 1e6);
+            let (est, vis) = vehicle_sample(natnet, r);
+            sample = est;
+            vision_in = vis;
+            if sample.is_none() {
+                untracked += 1;
             }
+            // Without Motive's clock rate the arrival is the best stamp there is.
+            let capture = s.capture.unwrap_or(s.arrival);
             if let Some(Ok(t)) = &s.target {
                 target = Some(BodyPose {
                     stamp: capture,
@@ -512,6 +627,8 @@ fn control_loop(
             arm: arm_sense,
             companion_descent: companion.companion_descent(),
             pos_age_s: est.map_or(f64::INFINITY, |e| e.age_s),
+            autopilot_silent: heartbeat_seen_at
+                .is_none_or(|h| now.secs_since(h) > heartbeat_timeout_s),
         };
         let m = mission.step(now, &mctx);
         for (level, text) in &m.events {
@@ -550,6 +667,12 @@ fn control_loop(
             policy_obs: m.policy.as_ref().and_then(|p| p.obs),
         };
         let mut out = companion.tick(now, &inputs);
+        if let (Some(s), Some(r)) = (&sample, &received) {
+            if companion.mocap_last() == Some(s.stamp) {
+                newest_frame = Some(r.frame.frame_number);
+            }
+        }
+        out.record.timing.frame = newest_frame;
         if let Some(run) = &m.policy {
             report.policy_ticks += 1;
             if run.fallback.is_some() {
@@ -570,7 +693,35 @@ fn control_loop(
         };
         compute_kept.push(&mut report.compute_us, compute_us, opts.keep_trace);
 
+        out.record.timing.queue_delay_us = queue_delay_us;
+        if let Some(q) = queue_delay_us {
+            queue_kept.push(&mut report.queue_delay_us, q, opts.keep_trace);
+        }
+        // The last look before the command goes out: a host that stalled between the tick
+        // and here (CPU starved, a page fault) may hold data the guard saw as fresh and is
+        // now stale. Such a setpoint is withheld; the next tick's guard answers for the gap.
+        // One instant for the check and for the age recorded: the setpoint is written now.
+        let t_send = clock.now();
+        let data_age_s = companion.mocap_last().map(|c| t_send.secs_since(c));
+        let withhold = matches!(out.command, FlightCommand::Attitude(_))
+            && data_age_s.is_some_and(|a| a > stale_s)
+            && !companion.mocap_guard_fired();
+        if withhold {
+            report.setpoints_withheld_stale += 1;
+            out.record.setpoint = None;
+            let age_ms = data_age_s.unwrap_or(0.0) * 1e3;
+            log_event(
+                Level::Warning,
+                "mocap",
+                format!(
+                    "setpoint withheld: its mocap was {age_ms:.0} ms old when it was ready to \
+                     go (the host stalled after the tick)"
+                ),
+                now,
+            );
+        }
         match out.command {
+            FlightCommand::Attitude(_) if withhold => {}
             FlightCommand::Attitude(c) => {
                 let sp = AttitudeSetpoint {
                     q_w_flu: c.att_w_flu,
@@ -580,6 +731,11 @@ fn control_loop(
                     Ok(()) => {
                         report.setpoints_tx += 1;
                         let sent = clock.now();
+                        if let Some(age) = data_age_s {
+                            let ms = age * 1e3;
+                            age_kept.push(&mut report.mocap_age_ms, ms, opts.keep_trace);
+                            out.record.timing.mocap_age_ms = Some(ms);
+                        }
                         if let Some(rx) = rx {
                             let us = if opts.wall_latency {
                                 wall_rx.elapsed().as_secs_f64() * 1e6
@@ -608,18 +764,9 @@ fn control_loop(
             }
             FlightCommand::Idle => {}
         }
-        // Vision to the autopilot's EKF, decimated, on every accepted frame.
-        if let Some(s) = &sample {
-            if vision.admit(s.stamp) {
-                let pose = VisionPose {
-                    capture: s.stamp,
-                    pos_w_m: s.pos_w_m,
-                    q_w_flu: s.att_w_flu,
-                    pos_var_m2: 1e-6,
-                    att_var_rad2: 1e-4,
-                    reset_counter: 0,
-                    quality_pct: 100,
-                };
+        // Vision to the autopilot's EKF: decimated, never stale (runtime::vision).
+        if let Some(v) = &vision_in {
+            if let Some(pose) = vision.offer(clock.now(), v) {
                 if let Err(e) = link.send_vision(&pose) {
                     report.errors.push(format!("vision: {e}"));
                 }
@@ -748,42 +895,68 @@ fn control_loop(
             break;
         }
     }
+    // Frames never seen (gaps in Motive's numbering: the network or Motive lost them) and
+    // frames without a tracked vehicle. Superseded and duplicate frames were seen: not lost.
+    let c = natnet.counters();
+    report.frames_dropped = untracked + (c.frames_dropped - counters_at_start.frames_dropped);
+    report.mocap.kernel_drops = natnet.kernel_drops();
+    report.vision = vision.counts();
+    report.loop_stalls = companion.loop_stalls();
+    report.stop = mission.stop_outcome().cloned();
     Ok(())
 }
 
-/// Timing samples kept for the report's percentiles without growing for ever: every sample
-/// up to [`Decimator::CAP`], then every 2nd, every 4th, … (the kept half thinned each time
-/// the vector fills), so a long flight keeps an evenly spread subset in bounded memory.
-/// With `keep_all` (SITL scorecards) every sample is kept.
-#[derive(Debug, Default)]
-struct Decimator {
-    stride: u64,
-    seen: u64,
+/// The vehicle in a received frame: for the estimator (tracked poses only, stamped at
+/// mid-exposure) and for the EKF (tracked or not, with Motive's marker error).
+fn vehicle_sample(
+    natnet: &NatNetClient,
+    r: &Received,
+) -> (Option<EstSample>, Option<VisionSample>) {
+    let s = natnet.sample(r);
+    // Without Motive's clock rate the arrival is the best stamp there is.
+    let capture = s.capture.unwrap_or(s.arrival);
+    match &s.vehicle {
+        Ok(p) => (
+            p.tracking_valid.then_some(EstSample {
+                stamp: capture,
+                pos_w_m: p.pos_w_m,
+                att_w_flu: p.q_w_flu,
+            }),
+            Some(VisionSample {
+                capture,
+                pos_w_m: p.pos_w_m,
+                q_w_flu: p.q_w_flu,
+                tracking_valid: p.tracking_valid,
+                mean_error_m: p.mean_error_m,
+            }),
+        ),
+        Err(_) => (None, None),
+    }
 }
 
-impl Decimator {
-    const CAP: usize = 1 << 16;
-
-    fn push(&mut self, v: &mut Vec<f64>, x: f64, keep_all: bool) {
-        if keep_all {
-            v.push(x);
-            return;
-        }
-        let stride = self.stride.max(1);
-        if self.seen % stride == 0 {
-            if v.len() >= Self::CAP {
-                let mut i = 0;
-                v.retain(|_| {
-                    i += 1;
-                    i % 2 == 1
-                });
-                self.stride = stride * 2;
-            }
-            if self.seen % self.stride.max(1) == 0 {
-                v.push(x);
-            }
-        }
-        self.seen += 1;
+/// A frame that queued for longer than one mocap period: the first is a warning event at
+/// once, later ones at most one event a second (with the count since the last), so a
+/// backlog is visible in the log without filling it.
+fn warn_queue_delay(
+    r: &Received,
+    period_s: f64,
+    report: &RunReport,
+    warned: &mut Option<(Instant, u64)>,
+    mut event: impl FnMut(String),
+) {
+    let n = report.mocap.queue_delay_over_period;
+    let due = warned.is_none_or(|(at, _)| at.elapsed() >= Duration::from_secs(1));
+    if due {
+        let since = warned.map_or(n, |(_, seen)| n - seen);
+        event(format!(
+            "frame {} queued {:.1} ms before it was read (more than one {:.1} ms period; \
+             {since} such frame(s) since the last warning, {n} in all): the companion is \
+             falling behind the stream",
+            r.frame.frame_number,
+            r.queue_delay_s * 1e3,
+            period_s * 1e3
+        ));
+        *warned = Some((Instant::now(), n));
     }
 }
 
@@ -900,36 +1073,4 @@ fn spawn_arm(
             drop(arm);
         })
         .map_err(|e| RunError::Thread(format!("arm thread: {e}")))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::Decimator;
-
-    #[test]
-    fn given_a_long_run_then_the_timing_samples_stay_bounded_and_evenly_spread() {
-        let mut d = Decimator::default();
-        let mut v = Vec::new();
-        let n = 10 * Decimator::CAP as u64 + 123;
-        for i in 0..n {
-            d.push(&mut v, i as f64, false);
-        }
-        assert!(v.len() <= Decimator::CAP, "{}", v.len());
-        assert!(v.len() >= Decimator::CAP / 4, "{}", v.len());
-        // Evenly spread over the whole run: the median of the kept samples is the run's.
-        let mut s = v.clone();
-        s.sort_by(f64::total_cmp);
-        let median = s[s.len() / 2];
-        assert!(
-            (median / n as f64 - 0.5).abs() < 0.02,
-            "median {median} of {n}"
-        );
-        // Keeping everything keeps everything.
-        let mut all = Vec::new();
-        let mut d = Decimator::default();
-        for i in 0..1000 {
-            d.push(&mut all, f64::from(i), true);
-        }
-        assert_eq!(all.len(), 1000);
-    }
 }

@@ -227,7 +227,7 @@ impl Companion {
             stale_s: cfg.guards.mocap_stale_ms * 1e-3,
             seq: 0,
             counters: TickCounters::default(),
-            nominal_period_s: 1.0 / cfg.mocap.expected_rate_hz.max(1.0),
+            nominal_period_s: 1.0 / cfg.runtime.control_rate_hz.max(1.0),
         })
     }
 
@@ -257,6 +257,27 @@ impl Companion {
     /// Time of validity of the newest accepted vehicle frame.
     pub fn mocap_last(&self) -> Option<Stamp> {
         self.mocap_last
+    }
+
+    /// A vehicle frame the loop does not tick on (the stream is faster than the control
+    /// rate, `runtime::pacer`): it still feeds the estimator, so the tick that follows
+    /// predicts from every sample.
+    pub fn observe(&mut self, m: &MocapSample) {
+        self.counters.frames_in += 1;
+        match self.est.push(m) {
+            Ok(()) => self.mocap_last = Some(m.stamp),
+            Err(_) => self.counters.frames_rejected += 1,
+        }
+    }
+
+    /// Control-loop stalls so far (`guards::stall`).
+    pub fn loop_stalls(&self) -> u64 {
+        self.guards.stall.stalls()
+    }
+
+    /// The mocap guard has fired (stale or lost) and not recovered.
+    pub fn mocap_guard_fired(&self) -> bool {
+        self.guards.mocap.state() != super::guards::mocap::MocapState::Fresh
     }
 
     /// The newest estimate predicted to `now`, if the estimator has started.
@@ -618,6 +639,9 @@ pub fn failsafe_name(e: &GuardEvent) -> Option<&'static str> {
         (GuardId::Servo, _) => "servo_fault",
         (GuardId::Policy, _) => "policy_failure",
         (GuardId::MassPinned, _) => "mass_pinned",
+        // A single stall is a warning (a host pause), not a failsafe; the LAND is.
+        (GuardId::LoopStall, EventKind::Warning) => return None,
+        (GuardId::LoopStall, _) => "loop_stall",
     })
 }
 

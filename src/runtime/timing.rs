@@ -193,3 +193,71 @@ mod tests {
         assert!(jitter_report(&j).contains("1 deadline misses"));
     }
 }
+
+/// Timing samples kept for the report's percentiles without growing for ever: every sample
+/// up to [`Decimator::CAP`], then every 2nd, every 4th, … (the kept half thinned each time
+/// the vector fills), so a long flight keeps an evenly spread subset in bounded memory.
+/// With `keep_all` (SITL scorecards) every sample is kept.
+#[derive(Debug, Default, Clone)]
+pub struct Decimator {
+    stride: u64,
+    seen: u64,
+}
+
+impl Decimator {
+    pub const CAP: usize = 1 << 16;
+
+    pub fn push(&mut self, v: &mut Vec<f64>, x: f64, keep_all: bool) {
+        if keep_all {
+            v.push(x);
+            return;
+        }
+        let stride = self.stride.max(1);
+        if self.seen % stride == 0 {
+            if v.len() >= Self::CAP {
+                let mut i = 0;
+                v.retain(|_| {
+                    i += 1;
+                    i % 2 == 1
+                });
+                self.stride = stride * 2;
+            }
+            if self.seen % self.stride.max(1) == 0 {
+                v.push(x);
+            }
+        }
+        self.seen += 1;
+    }
+}
+
+#[cfg(test)]
+mod decimator_tests {
+    use super::Decimator;
+
+    #[test]
+    fn given_a_long_run_then_the_timing_samples_stay_bounded_and_evenly_spread() {
+        let mut d = Decimator::default();
+        let mut v = Vec::new();
+        let n = 10 * Decimator::CAP as u64 + 123;
+        for i in 0..n {
+            d.push(&mut v, i as f64, false);
+        }
+        assert!(v.len() <= Decimator::CAP, "{}", v.len());
+        assert!(v.len() >= Decimator::CAP / 4, "{}", v.len());
+        // Evenly spread over the whole run: the median of the kept samples is the run's.
+        let mut s = v.clone();
+        s.sort_by(f64::total_cmp);
+        let median = s[s.len() / 2];
+        assert!(
+            (median / n as f64 - 0.5).abs() < 0.02,
+            "median {median} of {n}"
+        );
+        // Keeping everything keeps everything.
+        let mut all = Vec::new();
+        let mut d = Decimator::default();
+        for i in 0..1000 {
+            d.push(&mut all, f64::from(i), true);
+        }
+        assert_eq!(all.len(), 1000);
+    }
+}

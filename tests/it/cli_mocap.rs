@@ -286,3 +286,109 @@ fn listen_human_output_names_bodies_and_rates() {
     );
     assert!(!text.contains("warning: vehicle body"), "{text}");
 }
+
+/// The issue's acceptance run (60 s with `OSPREY_LISTEN_S=60`; CI listens 10 s): Motive at
+/// 360 Hz, multicast, every frame also unicast to the listener as Motive does — so every
+/// frame arrives twice. The rate read equals the rate sent, the queue stays under two
+/// periods of data, and each second copy is counted as a duplicate (none as out of order).
+#[test]
+fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
+    let secs: f64 = std::env::var("OSPREY_LISTEN_S")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10.0);
+    let rate = 360.0;
+    let cfg = MotiveConfig {
+        command_port: 47850,
+        data_port: 47851,
+        rate_hz: rate,
+        also_unicast: true,
+        transport: Transport::Multicast {
+            group: Ipv4Addr::new(239, 255, 43, 3),
+            interface: Ipv4Addr::LOCALHOST,
+        },
+        bodies: vec![Body {
+            name: "osprey".into(),
+            id: 3,
+        }],
+        ..MotiveConfig::default()
+    };
+    let server = MotiveServer::bind(cfg.clone(), source).unwrap().spawn();
+    let o = osprey(&[
+        "mocap",
+        "listen",
+        "--json",
+        "--local",
+        "127.0.0.1",
+        "--group",
+        "239.255.43.3",
+        "--command-port",
+        "47850",
+        "--data-port",
+        "47851",
+        "--seconds",
+        &secs.to_string(),
+    ]);
+    let stats = server.stop().unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let out = lines(&o);
+    assert_eq!(out[0]["arrival_stamps"], "kernel");
+    let frames: Vec<i64> = out
+        .iter()
+        .filter(|v| v["type"] == "frame")
+        .map(|v| v["frame"].as_i64().unwrap())
+        .collect();
+    let s = out.last().unwrap();
+    assert_eq!(s["type"], "summary");
+    let q = &s["queue"];
+    let c = &s["counters"];
+    println!(
+        "{secs} s at {rate} Hz, every frame twice: {} frames read ({} sent), rate read {:.2} Hz, \
+         {} duplicates, {} out of order, queue delay p50 {:.0} µs p99 {:.0} µs max {:.0} µs, \
+         queue max {} B, age at read p99 {:.2} ms, kernel drops {}",
+        frames.len(),
+        stats.frames,
+        q["rate_read_hz"].as_f64().unwrap(),
+        c["frames_duplicate"],
+        c["frames_out_of_order"],
+        q["queue_delay_p50_us"].as_f64().unwrap(),
+        q["queue_delay_p99_us"].as_f64().unwrap(),
+        q["queue_delay_max_us"].as_f64().unwrap(),
+        q["queued_bytes_max"],
+        q["age_at_read_p99_ms"].as_f64().unwrap(),
+        s["kernel_drops"],
+    );
+    // Every frame sent while it listened was read, in order, once.
+    assert!(
+        frames.windows(2).all(|w| w[1] == w[0] + 1),
+        "gaps or repeats"
+    );
+    assert_eq!(c["frames_dropped"], 0);
+    assert_eq!(s["kernel_drops"], 0);
+    let read = q["rate_read_hz"].as_f64().unwrap();
+    assert!(
+        (read - rate).abs() < 0.01 * rate,
+        "read {read:.2} Hz of {rate} Hz"
+    );
+    assert!(
+        frames.len() as f64 >= 0.95 * secs * rate,
+        "{} frames",
+        frames.len()
+    );
+    // Each frame came twice: the second copy is a duplicate (the last may be unread).
+    let dup = c["frames_duplicate"].as_u64().unwrap();
+    let n = frames.len() as u64;
+    assert!(
+        dup + 2 >= n && dup <= n + 1,
+        "{dup} duplicates of {n} frames"
+    );
+    assert_eq!(c["frames_out_of_order"], 0);
+    // The queue stays under two periods of data.
+    let p99_us = q["queue_delay_p99_us"].as_f64().unwrap();
+    assert!(p99_us < 2e6 / rate, "queue delay p99 {p99_us:.0} µs");
+}

@@ -76,6 +76,13 @@ pub struct MotiveConfig {
     /// and the frame timestamp read that much later (negative: earlier). Fault injection: an
     /// NTP step on the Motive PC.
     pub clock_steps: Vec<(f64, f64)>,
+    /// Extra copies of every datagram (0: each sent once). Fault injection: a network or a
+    /// switch that delivers twice.
+    pub duplicate_sends: u32,
+    /// In multicast, also unicast every frame to each client that connected on the command
+    /// port — what Motive does, so that a multicast client receives each frame twice (on its
+    /// data socket and on its command socket).
+    pub also_unicast: bool,
     /// Labeled markers streamed per body (frame size as in a real setup; not used by the client).
     pub markers_per_body: usize,
     pub seed: u64,
@@ -104,6 +111,8 @@ impl Default for MotiveConfig {
             dropouts: Vec::new(),
             occlusions: Vec::new(),
             clock_steps: Vec::new(),
+            duplicate_sends: 0,
+            also_unicast: false,
             markers_per_body: 4,
             seed: 1,
             bodies: vec![Body {
@@ -393,17 +402,24 @@ impl MotiveServer {
         self.frame
             .encode(&self.extras, self.cfg.version, &mut self.out)
             .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e))?;
-        match self.cfg.transport {
+        let copies = 1 + u64::from(self.cfg.duplicate_sends);
+        let unicast = match self.cfg.transport {
             Transport::Multicast { group, .. } => {
-                self.data
-                    .send_to(&self.out, SocketAddrV4::new(group, self.cfg.data_port))?;
-                self.stats.datagrams_sent += 1;
+                let to = SocketAddrV4::new(group, self.cfg.data_port);
+                for _ in 0..copies {
+                    self.data.send_to(&self.out, to)?;
+                    self.stats.datagrams_sent += 1;
+                }
+                self.cfg.also_unicast
             }
-            Transport::Unicast => {
-                let now = Instant::now();
-                self.clients
-                    .retain(|_, seen| now.duration_since(*seen) < UNICAST_CLIENT_TIMEOUT);
-                for addr in self.clients.keys() {
+            Transport::Unicast => true,
+        };
+        if unicast {
+            let now = Instant::now();
+            self.clients
+                .retain(|_, seen| now.duration_since(*seen) < UNICAST_CLIENT_TIMEOUT);
+            for addr in self.clients.keys() {
+                for _ in 0..copies {
                     self.data.send_to(&self.out, addr)?;
                     self.stats.datagrams_sent += 1;
                 }

@@ -78,6 +78,16 @@ pub struct WireOptions {
     /// the flight code, and the scorecard's tracking figures are empty (`truth` holds the
     /// last frame only).
     pub keep_trace: bool,
+    /// The emulated Motive's frame rate instead of the scenario's (Motive streams at 120,
+    /// 240 or 360 Hz; the companion still ticks at `runtime.control_rate_hz`).
+    pub mocap_rate_hz: Option<f64>,
+    /// Deliver every NatNet datagram twice.
+    pub mocap_duplicates: bool,
+    /// Realtime: the companion holds this long after connecting before its first tick,
+    /// while Motive streams (a slow preflight leaving a backlog on its socket).
+    pub start_delay: Duration,
+    /// Realtime: starve the companion's threads of CPU ([`crate::starve`]).
+    pub starve: Option<crate::starve::Starve>,
 }
 
 impl Default for WireOptions {
@@ -94,6 +104,10 @@ impl Default for WireOptions {
             object_body: None,
             faults: FaultSchedule::default(),
             keep_trace: true,
+            mocap_rate_hz: None,
+            mocap_duplicates: false,
+            start_delay: Duration::ZERO,
+            starve: None,
         }
     }
 }
@@ -125,6 +139,8 @@ pub struct WireFlight {
     pub autopilot_failsafes: Vec<String>,
     /// Realtime: frames the world published more than one period late.
     pub world_late_frames: u64,
+    /// Realtime: the latest a frame went out against its due time, s.
+    pub world_late_max_s: f64,
     /// The plant's touchdowns (a landing that settles with a hop counts two).
     pub touchdowns: u64,
     /// The hardest of them (speed and tilt just before the impact): the landing.
@@ -193,6 +209,23 @@ pub fn run(
     opts: &WireOptions,
 ) -> Result<WireFlight, WireError> {
     let wall = Instant::now();
+    let mut scenario = scenario.clone();
+    if let Some(r) = opts.mocap_rate_hz {
+        if !(r.is_finite() && r > 0.0 && r <= 1000.0) {
+            return Err(WireError::Other(format!(
+                "mocap rate {r} Hz: not in (0, 1000] Hz"
+            )));
+        }
+        scenario.mocap.rate_hz = r;
+    }
+    let scenario = &scenario;
+    let realtime = opts.pacing == Pacing::Realtime;
+    if !realtime && (opts.starve.is_some() || !opts.start_delay.is_zero()) {
+        return Err(WireError::Other(
+            "a starved companion and a start-up backlog are real-time faults: use --realtime"
+                .into(),
+        ));
+    }
     let mut cfg = companion_config(scenario, base, opts.gains)?;
     let mut wc = WorldConfig::new(scenario.clone());
     wc.seed = opts.seed;
@@ -202,6 +235,14 @@ pub fn run(
     wc.object_body = opts.object_body.clone();
     wc.faults = opts.faults.clone();
     wc.record_traffic = opts.keep_trace;
+    wc.mocap_duplicates = opts.mocap_duplicates;
+    let clock = SimClock::new();
+    clock.set(Stamp::ZERO);
+    // In real time the world moves the clock as each frame goes out; in lockstep the
+    // stepper below moves it before each step.
+    if realtime {
+        wc.publish_clock = Some(clock.clone());
+    }
     // A companion that signs: the emulated autopilot shares its key and policy (sign what it
     // sends; refuse unsigned frames when the companion does), as a real pairing would.
     if let Some(path) = &cfg.autopilot.signing_key_file {
@@ -233,8 +274,6 @@ pub fn run(
     if let Some(tasks) = &opts.arm_tasks {
         mission.arm = tasks.clone();
     }
-    let clock = SimClock::new();
-    clock.set(Stamp::ZERO);
     let stop = opts.stop.clone();
     let (tick_tx, tick_rx) = mpsc::channel::<(bool, bool)>();
     let done = Arc::new(AtomicBool::new(false));
@@ -264,20 +303,38 @@ pub fn run(
                 Pacing::Realtime => osprey::runtime::run::ARM_CYCLE_WAIT,
             },
             keep_trace: opts.keep_trace,
+            start_delay: opts.start_delay,
         };
         let done = done.clone();
+        let starve = opts.starve;
         std::thread::Builder::new()
             .name("osprey-companion".into())
             .spawn(move || {
-                let r = fly(&cfg, run_opts);
+                // Before fly(): every thread the companion starts inherits the limit.
+                let guard = match starve.map(crate::starve::starve_current_thread) {
+                    Some(Err(e)) => {
+                        done.store(true, Ordering::Release);
+                        return Err(WireError::Other(format!("starving the companion: {e}")));
+                    }
+                    Some(Ok(g)) => Some(g),
+                    None => None,
+                };
+                let r = fly(&cfg, run_opts).map_err(WireError::from);
+                drop(guard);
                 done.store(true, Ordering::Release);
                 r
             })
             .map_err(|e| WireError::Other(format!("companion thread: {e}")))?
     };
 
-    // Wait for the companion's control loop (it ticks on its watchdog before any frame).
-    let ready = wait_tick(&tick_rx, &done, Duration::from_secs(60), false);
+    // Lockstep: wait for the companion's control loop (it ticks on its watchdog before any
+    // frame), so the clock does not move while it connects. Real time: stream as soon as
+    // its NatNet client has connected, as Motive would, whatever the companion does next.
+    let ready = if realtime {
+        wait_connected(&world, &done, Duration::from_secs(60))
+    } else {
+        wait_tick(&tick_rx, &done, Duration::from_secs(60), false)
+    };
     let rate = scenario.mocap.rate_hz;
     let latency = scenario.mocap.latency_s;
     let mut truth = Vec::new();
@@ -299,7 +356,9 @@ pub fn run(
                 stop.store(true, Ordering::Release);
                 break;
             }
-            clock.set(Stamp::from_secs_f64(t_pub));
+            if !realtime {
+                clock.set(Stamp::from_secs_f64(t_pub));
+            }
             let frame = world.step_mocap_period()?;
             let tr = world.truth();
             if !opts.keep_trace {
@@ -393,12 +452,26 @@ pub fn run(
         truth,
         world_timeouts: stats.timeouts,
         world_late_frames: stats.late_frames,
+        world_late_max_s: stats.late_max_s,
         world_frames: stats.frames,
         frames_sent,
         autopilot_failsafes,
         touchdowns,
         touchdown,
     })
+}
+
+/// Wait until the companion's NatNet client has connected to the emulated Motive (asked
+/// for the model definitions); false on timeout or when the companion ended first.
+fn wait_connected(world: &SimWorld, done: &AtomicBool, bound: Duration) -> bool {
+    let until = Instant::now() + bound;
+    while Instant::now() < until && !done.load(Ordering::Acquire) {
+        if world.motive_stats().model_def_requests > 0 {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    false
 }
 
 /// Wait for the companion's next tick; with `need_frame`, for one that had a frame. Returns
@@ -511,6 +584,8 @@ pub fn score_counts(report: &RunReport, wall_s: f64) -> FlightCounts {
     FlightCounts {
         flying_from_s: report.flying_from_s,
         latency_us: report.latency_us.clone(),
+        mocap_age_ms: report.mocap_age_ms.clone(),
+        queue_delay_us: report.queue_delay_us.clone(),
         frames_rx: report.frames_rx,
         frames_dropped: report.frames_dropped,
         setpoints_tx: report.setpoints_tx,

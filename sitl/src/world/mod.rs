@@ -153,6 +153,13 @@ pub struct WorldConfig {
     pub record_traffic: bool,
     /// MAVLink 2 signing on the autopilot's side (the companion's key and policy).
     pub fc_signing: Option<crate::fc::FcSigning>,
+    /// Deliver every NatNet datagram twice (what a multicast client of Motive sees, which
+    /// also unicasts to it; the world streams unicast, so both copies come on one socket).
+    pub mocap_duplicates: bool,
+    /// Realtime: set this clock to each frame's publication time the moment the frame goes
+    /// out (after the wall-clock wait), so a companion reading it between frames sees the
+    /// world's time within one mocap period, however late it reads.
+    pub publish_clock: Option<osprey::time::SimClock>,
 }
 
 impl WorldConfig {
@@ -174,6 +181,8 @@ impl WorldConfig {
             faults: FaultSchedule::default(),
             record_traffic: true,
             fc_signing: None,
+            mocap_duplicates: false,
+            publish_clock: None,
         }
     }
 
@@ -263,6 +272,8 @@ pub struct WorldStats {
     pub extra_setpoints: u64,
     /// Realtime: frames published more than one period late.
     pub late_frames: u64,
+    /// Realtime: the worst lateness of a publication against its wall-clock due time, s.
+    pub late_max_s: f64,
     /// Wall time spent in `wait_for_answer`, s.
     pub wait_wall_s: f64,
 }
@@ -316,6 +327,7 @@ pub struct SimWorld {
     recent: VecDeque<(u64, Vec<SourcePose>)>,
     base_packet_loss: f64,
     vehicle_body: String,
+    publish_clock: Option<osprey::time::SimClock>,
 }
 
 impl std::fmt::Debug for SimWorld {
@@ -407,6 +419,7 @@ impl SimWorld {
             rot_noise_rad: m.att_sigma_rad,
             packet_loss: m.drop_prob,
             clock_steps: fault_schedule.clock_steps(),
+            duplicate_sends: u32::from(cfg.mocap_duplicates),
             seed: seed ^ 0x6d6f_7469_7665,
             bodies: bodies_cfg,
             ..MotiveConfig::default()
@@ -478,6 +491,7 @@ impl SimWorld {
             recent: VecDeque::new(),
             base_packet_loss,
             vehicle_body,
+            publish_clock: cfg.publish_clock,
         })
     }
 
@@ -544,8 +558,12 @@ impl SimWorld {
             let now_wall = Instant::now();
             if now_wall < due {
                 std::thread::sleep(due - now_wall);
-            } else if now_wall.duration_since(due).as_secs_f64() > 1.0 / self.rate_hz {
-                self.stats.late_frames += 1;
+            } else {
+                let late = now_wall.duration_since(due).as_secs_f64();
+                self.stats.late_max_s = self.stats.late_max_s.max(late);
+                if late > 1.0 / self.rate_hz {
+                    self.stats.late_frames += 1;
+                }
             }
         }
 
@@ -560,6 +578,9 @@ impl SimWorld {
             self.delayed(k, poses)
         };
         *lock(&self.slot) = poses;
+        if let Some(c) = &self.publish_clock {
+            c.set(osprey::time::Stamp::from_secs_f64(t_pub));
+        }
         // Count before sending: an answer may arrive before send_next_frame returns.
         self.setpoints_at_publish = self.fc.setpoints_received();
         let sent = lock(&self.motive)

@@ -16,6 +16,7 @@ mod security;
 mod wire_durability;
 mod wire_faults;
 mod wire_policy;
+mod wire_realtime;
 mod wire_sitl;
 mod wire_soak;
 mod world_lockstep;

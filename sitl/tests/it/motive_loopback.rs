@@ -153,9 +153,12 @@ fn check_stream(transport: Transport, port: u16, version: NatNetVersion) {
         assert_eq!(target.id, 7);
         assert!((target.pos_w_m - Vector3::new(1.0, -0.5, 0.3)).norm() < 1e-6);
         assert_eq!(sample.capture, r.capture);
+        // Three times: mid-exposure = arrival − Motive's latency; arrival ≤ read.
         let capture = r.capture.unwrap();
-        assert!(capture < r.rx);
-        assert!((r.rx.secs_since(capture) - scfg.system_latency_s).abs() < 1e-6);
+        assert!(capture < r.arrival && r.arrival <= r.rx);
+        assert!((r.arrival.secs_since(capture) - scfg.system_latency_s).abs() < 1e-6);
+        assert!((r.rx.secs_since(r.arrival) - r.queue_delay_s).abs() < 1e-6);
+        assert_eq!(r.arrival_source, osprey::io::natnet::ArrivalSource::Kernel);
     }
     assert_eq!(client.counters().errors(), 0, "{:?}", client.counters());
     assert_eq!(client.counters().frames_dropped, 0);
@@ -488,4 +491,110 @@ fn channel_source_feeds_the_latest_pose() {
     assert!((pose.pos_w_m - Vector3::new(0.5, 0.25, 1.5)).norm() < 1e-6);
     let yaw = pose.q_w_flu.euler_angles().2;
     assert!((yaw - 1.0).abs() < 1e-6);
+}
+
+/// Every frame delivered twice — multicast, and unicast to the client that connected, as
+/// Motive does — at 360 Hz: every frame is read once, every copy is counted as a duplicate,
+/// none as out of order, and the reader keeps up (the queue delay stays under two periods).
+#[test]
+fn given_a_360_hz_stream_delivered_twice_then_every_frame_is_read_once_and_each_copy_counted() {
+    let scfg = MotiveConfig {
+        rate_hz: 360.0,
+        also_unicast: true,
+        ..server_cfg(48210, multicast(21))
+    };
+    let server = MotiveServer::bind(scfg.clone(), source).unwrap().spawn();
+    let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
+    let start = Instant::now();
+    let mut got = Vec::new();
+    let mut delays = Vec::new();
+    while start.elapsed() < Duration::from_secs(3) {
+        if let Some(r) = client.recv_frame(Duration::from_millis(100)).unwrap() {
+            delays.push(r.queue_delay_s);
+            got.push(r.frame.frame_number);
+        }
+    }
+    let stats = server.stop().unwrap();
+    // Read the tail the server sent before it stopped.
+    while let Some(r) = client.recv_frame(Duration::from_millis(50)).unwrap() {
+        got.push(r.frame.frame_number);
+    }
+    let c = client.counters().clone();
+    let first = got[0];
+    let n = got.len() as u64;
+    assert!(
+        got.windows(2).all(|w| w[1] == w[0] + 1),
+        "frames in order, none missing"
+    );
+    // Every frame the server sent after the client joined was read once.
+    let sent_after_join = stats.frames - first as u64;
+    assert_eq!(n, sent_after_join, "{c:?} {stats:?}");
+    assert!(n > 900, "{n} frames in 3 s at 360 Hz");
+    // Each frame came twice: the second copy is a duplicate.
+    assert!(
+        c.frames_duplicate + 2 >= n && c.frames_duplicate <= n,
+        "{} duplicates of {n}",
+        c.frames_duplicate
+    );
+    assert_eq!(c.frames_out_of_order, 0, "{c:?}");
+    delays.sort_by(f64::total_cmp);
+    let p99 = delays[delays.len() * 99 / 100];
+    assert!(
+        p99 < 2.0 / 360.0,
+        "queue delay p99 {:.2} ms over two periods",
+        p99 * 1e3
+    );
+}
+
+/// A reader that stalls for a second while 240 frames/s queue up: one drain reads them
+/// all, hands over only the newest (the last frame sent), and counts the rest superseded.
+#[test]
+fn given_a_second_of_queued_frames_when_drained_then_only_the_newest_is_handed_over() {
+    let scfg = MotiveConfig {
+        rate_hz: 240.0,
+        ..server_cfg(48220, Transport::Unicast)
+    };
+    let mut server = MotiveServer::bind(scfg.clone(), source).unwrap();
+    let (stop_tx, stop_rx) = mpsc::channel::<()>();
+    let answering = std::thread::spawn(move || {
+        // Answer the handshake, then hand the server back.
+        let until = Instant::now() + Duration::from_secs(3);
+        while stop_rx.try_recv().is_err() && Instant::now() < until {
+            server.serve_commands(Duration::from_millis(5)).unwrap();
+        }
+        server
+    });
+    let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
+    stop_tx.send(()).unwrap();
+    let mut server = answering.join().unwrap();
+    // 240 frames queue on the client's socket, unread.
+    for _ in 0..240 {
+        assert!(server.send_next_frame().unwrap());
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    let before = client.counters().clone();
+    let r = client.drain().unwrap().expect("a frame");
+    let st = client.last_drain();
+    assert_eq!(r.frame.frame_number, 239, "the newest frame");
+    assert_eq!(st.new_frames, 240);
+    assert_eq!(st.superseded, 239);
+    assert!(st.queued_bytes.unwrap() > 240 * 100, "{st:?}");
+    assert_eq!(
+        client.counters().frames_superseded - before.frames_superseded,
+        239
+    );
+    assert_eq!(client.counters().frames, before.frames + 1, "one decode");
+    // It waited at least the 50 ms above: its age says so.
+    assert!(r.queue_delay_s >= 0.049, "{}", r.queue_delay_s);
+    // The same frames again (a duplicating network): nothing new, all duplicates or older.
+    for _ in 0..3 {
+        server.send_next_frame().unwrap();
+    }
+    let r = client
+        .poll_newest(Duration::from_millis(200))
+        .unwrap()
+        .unwrap();
+    assert_eq!(r.frame.frame_number, 242);
+    assert!(client.drain().unwrap().is_none());
+    assert_eq!(client.queued_bytes(), Some(0));
 }

@@ -169,7 +169,15 @@ impl Run {
             self.f.world_timeouts,
             self.f.world_frames,
         );
-        assert!(r.ticks >= r.frames_rx);
+        // Every frame received was ticked on (or fed to the estimator between ticks), but
+        // the one the run ended on.
+        assert!(
+            r.ticks + r.mocap.between_ticks + 1 >= r.frames_rx,
+            "{} ticks, {} between, {} frames",
+            r.ticks,
+            r.mocap.between_ticks,
+            r.frames_rx
+        );
         // …which is what the flight's length says at 120 Hz, less what the fault withheld.
         let run_s = self.f.truth.last().map_or(0.0, |t| t.t_s);
         assert!(

@@ -11,6 +11,27 @@
 //! * **unicast**: to the address the client connected from — its command socket — which the
 //!   client keeps registered by sending NAT_KEEPALIVE every `keepalive_period`.
 //!
+//! Motive in multicast also unicasts each frame to the clients that connected on its
+//! command port, so a multicast client commonly receives every frame **twice**, once on each
+//! socket. Both sockets are always read, and a frame whose number the client has already
+//! seen is a *duplicate*: counted and dropped by its number alone, without decoding.
+//!
+//! # Never behind the stream
+//! The flight loop asks for [`NatNetClient::poll_newest`]: every datagram queued on both
+//! sockets is read without blocking (one `poll(2)` for the wait, no timeout per datagram),
+//! and only the newest frame is decoded and handed over. Older frames in the queue are
+//! *superseded* (counted; the work for each is its read, a header check and a buffer swap),
+//! duplicates and frames older than one already seen are dropped the same way. A burst after
+//! a stall therefore costs one decode, and the loop acts on the newest pose whatever its
+//! rate against the stream's. [`NatNetClient::recv_frame`] hands over every frame in order
+//! (for `mocap listen` and the preflight's rate count), with the same duplicate filtering.
+//!
+//! # Three times per frame
+//! [`Received`] carries when the datagram **arrived** (the kernel's stamp, see
+//! [`super::socket`]), when it was **read**, and the camera **mid-exposure** derived from
+//! the arrival and Motive's latency ticks (`arrival − (transmit − mid-exposure)`). The age of
+//! a pose is `now − mid-exposure`: a frame that waited in the queue is as old as it is.
+//!
 //! Datagrams from any host but `server_addr` are ignored and counted (a second Motive on
 //! the LAN must not steer the vehicle). Undecodable datagrams are counted by reason and
 //! skipped; the client never panics on input. With the command channel blocked, a version
@@ -33,14 +54,16 @@ use super::message::{self, MessageId};
 use super::model_def::ModelDefinitions;
 use super::pose::{FrameTiming, LatencyCheck, MocapSample, body_by_name, check_latency};
 use super::server_info::ServerInfo;
+use super::socket::{ArrivalSource, Datagram, StampedSocket, wait_readable};
 use super::version::{Layout, NatNetVersion};
 
 /// Largest UDP payload over IPv4.
 const MAX_DATAGRAM: usize = 65_507;
-/// Poll period of the command socket while waiting on the multicast data socket.
-const COMMAND_POLL: Duration = Duration::from_millis(10);
 /// A frame number this far below the last one means Motive restarted its count.
 const RESTART_GAP: i64 = 1000;
+/// Receive buffer asked for on both sockets: ≈ 2 s of a 360 Hz stream of one-body frames,
+/// so a stall of the reader loses nothing before the drain catches up.
+const RECV_BUFFER_BYTES: usize = 1 << 20;
 
 #[derive(Debug, Clone)]
 pub struct ClientOptions {
@@ -91,41 +114,97 @@ fn io_err(what: &'static str) -> impl FnOnce(io::Error) -> ClientError {
     move |source| ClientError::Io { what, source }
 }
 
-/// One decoded frame and when it arrived.
+/// One decoded frame and its three times.
 #[derive(Debug, Clone)]
 pub struct Received {
     pub frame: FrameOfData,
     /// Local clock when the datagram was read.
     pub rx: Stamp,
-    /// The same instant on the wall (monotonic) clock: the start of the mocap → setpoint
+    /// The same instant on the wall (monotonic) clock: the start of the read → setpoint
     /// latency whatever clock the run uses (a simulated clock does not move within a tick).
     pub rx_wall: Instant,
-    /// Camera mid-exposure on the local clock: `rx − system latency`; `None` without the
-    /// server's clock frequency.
+    /// When the datagram reached this host's socket, on the local clock: `rx − queue_delay`.
+    pub arrival: Stamp,
+    /// Whether `arrival` is the kernel's stamp or (where there is none) the read time.
+    pub arrival_source: ArrivalSource,
+    /// Arrival → read, s: how long the datagram waited in the socket queue.
+    pub queue_delay_s: f64,
+    /// Camera mid-exposure on the local clock: `arrival − system latency`; `None` without
+    /// the server's clock frequency.
     pub capture: Option<Stamp>,
     pub timing: Option<FrameTiming>,
     pub source: SocketAddr,
+}
+
+/// What one drain of the sockets found ([`NatNetClient::poll_newest`], [`NatNetClient::flush`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct DrainStats {
+    /// Datagrams read, of every kind.
+    pub datagrams: u32,
+    /// Frames newer than every frame seen before (the newest of them is handed over).
+    pub new_frames: u32,
+    /// New frames overtaken by a newer one in the same drain.
+    pub superseded: u32,
+    pub duplicates: u32,
+    pub out_of_order: u32,
+    /// Bytes queued on both sockets before the drain (kernel accounting, `ss -m`'s `r`).
+    pub queued_bytes: Option<u64>,
+}
+
+impl DrainStats {
+    /// Add another drain's counts; the queue depth is the deepest seen.
+    fn add(&mut self, o: &DrainStats) {
+        self.datagrams += o.datagrams;
+        self.new_frames += o.new_frames;
+        self.superseded += o.superseded;
+        self.duplicates += o.duplicates;
+        self.out_of_order += o.out_of_order;
+        self.queued_bytes = match (self.queued_bytes, o.queued_bytes) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            (a, b) => a.or(b),
+        };
+    }
+}
+
+/// The newest candidate of a drain: its datagram is held in `NatNetClient::best` until
+/// the drain ends and it is decoded.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    len: usize,
+    dg: Datagram,
+    rx: Stamp,
+    rx_wall: Instant,
 }
 
 pub struct NatNetClient {
     cfg: MocapConfig,
     opts: ClientOptions,
     clock: Arc<dyn Clock>,
-    cmd: UdpSocket,
-    data: Option<UdpSocket>,
+    cmd: StampedSocket,
+    data: Option<StampedSocket>,
     server_cmd: SocketAddrV4,
     version: NatNetVersion,
     layout: Layout,
     server_info: Option<ServerInfo>,
     models: ModelDefinitions,
     counters: PacketCounters,
-    last_frame_number: Option<i32>,
+    /// The highest frame number seen (delivered or superseded): anything at or below it is
+    /// a duplicate or out of order.
+    last_seen: Option<i32>,
+    /// Bit k: frame `last_seen − k` was seen (the last 64), so that a late second copy is
+    /// told from a frame that was never seen.
+    seen_mask: u64,
+    /// The highest frame number delivered (decoded and handed over).
+    last_delivered: Option<i32>,
     /// The last plausible system latency, s: what a frame straddling a step of the
     /// server's clock is stamped with.
     last_latency_s: Option<f64>,
     last_keepalive: Instant,
     last_modeldef_request: Option<Instant>,
+    last_drain: DrainStats,
     buf: Vec<u8>,
+    /// The drain's newest frame so far (swapped with `buf`, never copied).
+    best: Vec<u8>,
     out: Vec<u8>,
 }
 
@@ -137,6 +216,16 @@ impl std::fmt::Debug for NatNetClient {
             .field("transport", &self.cfg.transport)
             .finish_non_exhaustive()
     }
+}
+
+/// What one datagram was, once its header was looked at.
+enum Sorted {
+    /// Not from the server, a command reply, or undecodable: handled and counted.
+    Other,
+    Duplicate,
+    OutOfOrder,
+    /// A frame newer than any seen.
+    NewFrame,
 }
 
 impl NatNetClient {
@@ -155,8 +244,7 @@ impl NatNetClient {
         if let Some(v) = forced {
             v.layout()?;
         }
-        let cmd = UdpSocket::bind(SocketAddrV4::new(cfg.local_addr, 0))
-            .map_err(io_err("bind command socket"))?;
+        let cmd = command_socket(cfg)?;
         let data = match cfg.transport {
             MocapTransport::Multicast => Some(multicast_socket(cfg)?),
             MocapTransport::Unicast => None,
@@ -174,11 +262,15 @@ impl NatNetClient {
             server_info: None,
             models: ModelDefinitions::default(),
             counters: PacketCounters::default(),
-            last_frame_number: None,
+            last_seen: None,
+            seen_mask: 0,
+            last_delivered: None,
             last_latency_s: None,
             last_keepalive: Instant::now(),
             last_modeldef_request: None,
+            last_drain: DrainStats::default(),
             buf: vec![0u8; MAX_DATAGRAM],
+            best: vec![0u8; MAX_DATAGRAM],
             out: Vec::with_capacity(512),
             opts,
         };
@@ -226,7 +318,7 @@ impl NatNetClient {
 
     fn send_command(&mut self) -> Result<(), ClientError> {
         self.cmd
-            .send_to(&self.out, self.server_cmd)
+            .send_to(&self.out, SocketAddr::V4(self.server_cmd))
             .map_err(io_err("send on command socket"))?;
         Ok(())
     }
@@ -239,146 +331,266 @@ impl NatNetClient {
         self.send_command()
     }
 
-    /// Wait up to `timeout` on the command socket and handle one datagram; frames arriving
-    /// there (unicast) are returned.
-    fn poll_command(&mut self, timeout: Duration) -> Result<Option<Received>, ClientError> {
-        let t = timeout.max(Duration::from_micros(100));
-        self.cmd
-            .set_read_timeout(Some(t))
-            .map_err(io_err("set command socket timeout"))?;
-        match self.cmd.recv_from(&mut self.buf) {
-            Ok((n, src)) => Ok(self.handle(n, src)),
-            Err(e) if is_timeout(&e) => Ok(None),
-            // A port-unreachable ICMP from a server that is not up yet shows as a refused
-            // receive on Linux: not fatal, the next connect or keep-alive retries.
-            Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(None),
-            Err(e) => Err(io_err("receive on command socket")(e)),
+    /// Connecting: wait up to `timeout` on the command socket and handle what came (frames
+    /// that arrive meanwhile are seen and dropped: nobody is flying yet).
+    fn poll_command(&mut self, timeout: Duration) -> Result<(), ClientError> {
+        if !wait_readable(&[&self.cmd], timeout).map_err(io_err("wait on command socket"))? {
+            return Ok(());
         }
+        while let Some(dg) = self
+            .cmd
+            .try_recv(&mut self.buf)
+            .map_err(io_err("receive on command socket"))?
+        {
+            if let Sorted::NewFrame = self.sort(&dg) {
+                self.counters.frames_superseded += 1;
+            }
+        }
+        Ok(())
     }
 
-    /// The next frame of data, waiting up to `timeout`; `Ok(None)` if none came. Command
-    /// replies, foreign and undecodable datagrams are handled and counted on the way.
-    pub fn recv_frame(&mut self, timeout: Duration) -> Result<Option<Received>, ClientError> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            self.maybe_keepalive()?;
-            let left = deadline.saturating_duration_since(Instant::now());
-            let got = match self.data.take() {
-                None => self.poll_command(left.min(self.opts.keepalive_period))?,
-                Some(data) => {
-                    let r = self.poll_data(&data, left.min(COMMAND_POLL));
-                    self.data = Some(data);
-                    match r? {
-                        Some(f) => Some(f),
-                        None => self.poll_command(Duration::from_micros(100))?,
-                    }
-                }
-            };
-            if got.is_some() {
-                return Ok(got);
+    fn sockets(&self) -> Vec<&StampedSocket> {
+        let mut v = vec![&self.cmd];
+        v.extend(self.data.as_ref());
+        v
+    }
+
+    /// Wait up to `timeout` for a datagram on either socket.
+    fn wait(&self, timeout: Duration) -> Result<bool, ClientError> {
+        wait_readable(&self.sockets(), timeout).map_err(io_err("wait on NatNet sockets"))
+    }
+
+    /// Read one queued datagram from either socket (the data socket first), without waiting.
+    fn read_one(&mut self) -> Result<Option<Datagram>, ClientError> {
+        if let Some(d) = self.data.as_mut() {
+            if let Some(dg) = d
+                .try_recv(&mut self.buf)
+                .map_err(io_err("receive on data socket"))?
+            {
+                return Ok(Some(dg));
             }
-            if Instant::now() >= deadline {
+        }
+        self.cmd
+            .try_recv(&mut self.buf)
+            .map_err(io_err("receive on command socket"))
+    }
+
+    /// Account for the datagram in `self.buf[..dg.len]`: command replies are decoded and
+    /// stored, frames are sorted by their number (read from the first payload bytes, without
+    /// decoding the frame).
+    fn sort(&mut self, dg: &Datagram) -> Sorted {
+        if !self.is_server(dg.src) {
+            self.counters.foreign_source += 1;
+            return Sorted::Other;
+        }
+        if dg.delay_clamped {
+            self.counters.arrival_implausible += 1;
+        }
+        let buf = std::mem::take(&mut self.buf);
+        let sorted = match message::split(buf.get(..dg.len).unwrap_or(&[])) {
+            Ok((MessageId::FrameOfData, payload)) => match payload.first_chunk::<4>() {
+                Some(b) => self.sort_frame(i32::from_le_bytes(*b)),
+                None => {
+                    self.counters.truncated += 1;
+                    Sorted::Other
+                }
+            },
+            Ok((id, payload)) => {
+                match self.decode_command(id, payload) {
+                    Ok(()) => self.counters.other_messages += 1,
+                    Err(e) => self.counters.count_error(&e),
+                }
+                Sorted::Other
+            }
+            Err(e) => {
+                self.counters.count_error(&e);
+                Sorted::Other
+            }
+        };
+        self.buf = buf;
+        sorted
+    }
+
+    fn sort_frame(&mut self, n: i32) -> Sorted {
+        let (n64, seen) = (i64::from(n), self.last_seen.map(i64::from));
+        if let Some(prev) = seen {
+            if n64 <= prev && prev - n64 < RESTART_GAP {
+                // Seen already (a second copy, whichever socket it came on and however late)
+                // or never seen but older than one that was (reordered on the way).
+                let back = (prev - n64) as u32;
+                let bit = 1u64.checked_shl(back).unwrap_or(0);
+                if self.seen_mask & bit != 0 {
+                    self.counters.frames_duplicate += 1;
+                    return Sorted::Duplicate;
+                }
+                self.seen_mask |= bit;
+                self.counters.frames_out_of_order += 1;
+                return Sorted::OutOfOrder;
+            }
+            if n64 > prev + 1 && n64 - prev < RESTART_GAP * 100 {
+                self.counters.frames_dropped += (n64 - prev - 1) as u64;
+            }
+            self.seen_mask = if n64 > prev {
+                u32::try_from(n64 - prev)
+                    .ok()
+                    .and_then(|d| self.seen_mask.checked_shl(d))
+                    .unwrap_or(0)
+            } else {
+                0
+            };
+        }
+        self.seen_mask |= 1;
+        self.last_seen = Some(n);
+        Sorted::NewFrame
+    }
+
+    fn decode_command(&mut self, id: MessageId, payload: &[u8]) -> Result<(), DecodeError> {
+        match id {
+            MessageId::ServerInfo => {
+                let info = ServerInfo::decode(payload)?;
+                info.version().layout()?;
+                self.server_info = Some(info);
+            }
+            MessageId::ModelDef => {
+                self.models = ModelDefinitions::decode(payload, self.version)?;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Read every datagram queued on both sockets, without waiting, and hand over the
+    /// newest frame among them (`None` if no new frame came). See the module docs.
+    pub fn drain(&mut self) -> Result<Option<Received>, ClientError> {
+        self.maybe_keepalive()?;
+        let mut st = DrainStats {
+            queued_bytes: self.queued_bytes(),
+            ..DrainStats::default()
+        };
+        let mut best: Option<Candidate> = None;
+        while let Some(dg) = self.read_one()? {
+            st.datagrams += 1;
+            match self.sort(&dg) {
+                Sorted::NewFrame => {
+                    st.new_frames += 1;
+                    if best.is_some() {
+                        st.superseded += 1;
+                        self.counters.frames_superseded += 1;
+                    }
+                    std::mem::swap(&mut self.buf, &mut self.best);
+                    best = Some(Candidate {
+                        len: dg.len,
+                        dg,
+                        rx: self.clock.now(),
+                        rx_wall: Instant::now(),
+                    });
+                }
+                Sorted::Duplicate => st.duplicates += 1,
+                Sorted::OutOfOrder => st.out_of_order += 1,
+                Sorted::Other => {}
+            }
+        }
+        self.last_drain = st;
+        Ok(best.and_then(|c| self.deliver(c)))
+    }
+
+    /// Wait up to `timeout` for datagrams, then [`drain`](Self::drain): the newest frame
+    /// that came, or `None` if none did. Returns as soon as something was read.
+    pub fn poll_newest(&mut self, timeout: Duration) -> Result<Option<Received>, ClientError> {
+        let deadline = Instant::now() + timeout;
+        let mut total = DrainStats::default();
+        loop {
+            let got = self.drain()?;
+            // What every drain of this wait found (datagrams that brought no new frame —
+            // duplicates, replies — are read in drains that return nothing).
+            total.add(&self.last_drain);
+            self.last_drain = total;
+            if let Some(r) = got {
+                return Ok(Some(r));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            // Keep-alives are due every `keepalive_period`, whatever the stream does.
+            let left = left.min(self.opts.keepalive_period);
+            if !self.wait(left)? && Instant::now() >= deadline {
                 return Ok(None);
             }
         }
     }
 
-    fn poll_data(
-        &mut self,
-        data: &UdpSocket,
-        t: Duration,
-    ) -> Result<Option<Received>, ClientError> {
-        data.set_read_timeout(Some(t.max(Duration::from_micros(100))))
-            .map_err(io_err("set data socket timeout"))?;
-        match data.recv_from(&mut self.buf) {
-            Ok((n, src)) => Ok(self.handle(n, src)),
-            Err(e) if is_timeout(&e) => Ok(None),
-            Err(e) => Err(io_err("receive on data socket")(e)),
+    /// Read and discard everything queued (the start of a flight: frames that arrived
+    /// while the preflight and the devices came up are old news). Returns what it found.
+    pub fn flush(&mut self) -> Result<DrainStats, ClientError> {
+        let mut total = DrainStats::default();
+        // Until a drain finds nothing: a fast stream may refill the queue while it is read.
+        for _ in 0..64 {
+            let found = self.drain()?;
+            let st = self.last_drain;
+            total.add(&st);
+            // The newest frame of each drain is thrown away too.
+            total.superseded += u32::from(found.is_some());
+            if st.datagrams == 0 {
+                break;
+            }
+        }
+        self.last_drain = total;
+        Ok(total)
+    }
+
+    /// The next frame in order, waiting up to `timeout`; `Ok(None)` if none came. For
+    /// consumers that want every frame (`mocap listen`, the preflight's rate count):
+    /// duplicates and frames older than one already handed over are counted and skipped.
+    pub fn recv_frame(&mut self, timeout: Duration) -> Result<Option<Received>, ClientError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            self.maybe_keepalive()?;
+            while let Some(dg) = self.read_one()? {
+                if let Sorted::NewFrame = self.sort(&dg) {
+                    let c = Candidate {
+                        len: dg.len,
+                        dg,
+                        rx: self.clock.now(),
+                        rx_wall: Instant::now(),
+                    };
+                    std::mem::swap(&mut self.buf, &mut self.best);
+                    if let Some(r) = self.deliver(c) {
+                        return Ok(Some(r));
+                    }
+                }
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            self.wait(left.min(self.opts.keepalive_period))?;
         }
     }
 
-    fn maybe_keepalive(&mut self) -> Result<(), ClientError> {
-        if self.cfg.transport == MocapTransport::Unicast
-            && self.last_keepalive.elapsed() >= self.opts.keepalive_period
-        {
-            message::encode_empty(MessageId::KeepAlive, &mut self.out);
-            self.send_command()?;
-            self.last_keepalive = Instant::now();
-        }
-        Ok(())
-    }
-
-    /// Decode and account for one datagram held in `self.buf[..n]`.
-    fn handle(&mut self, n: usize, src: SocketAddr) -> Option<Received> {
-        let rx = self.clock.now();
-        let rx_wall = Instant::now();
-        if !self.is_server(src) {
-            self.counters.foreign_source += 1;
+    /// Decode the candidate held in `self.best` and stamp it; a frame that fails to
+    /// decode is counted, and the order check falls back to the last frame handed over.
+    fn deliver(&mut self, c: Candidate) -> Option<Received> {
+        let mut frame = FrameOfData::default();
+        let decoded = message::split(self.best.get(..c.len).unwrap_or(&[])).and_then(|(_, p)| {
+            frame.decode_into(p, self.layout)?;
+            Ok(())
+        });
+        if let Err(e) = decoded {
+            self.counters.count_error(&e);
+            // Let the frames after it in (its number may be garbage).
+            self.last_seen = self.last_delivered;
+            self.seen_mask = 0;
             return None;
         }
-        let buf = std::mem::take(&mut self.buf);
-        let decoded = self.decode(buf.get(..n).unwrap_or(&[]));
-        self.buf = buf;
-        match decoded {
-            Ok(Some(frame)) => self.accept_frame(frame, rx, rx_wall, src),
-            Ok(None) => {
-                self.counters.other_messages += 1;
-                None
-            }
-            Err(e) => {
-                self.counters.count_error(&e);
-                None
-            }
-        }
-    }
-
-    fn decode(&mut self, datagram: &[u8]) -> Result<Option<FrameOfData>, DecodeError> {
-        let (id, payload) = message::split(datagram)?;
-        match id {
-            MessageId::FrameOfData => {
-                let mut f = FrameOfData::default();
-                f.decode_into(payload, self.layout)?;
-                Ok(Some(f))
-            }
-            MessageId::ServerInfo => {
-                let info = ServerInfo::decode(payload)?;
-                info.version().layout()?;
-                self.server_info = Some(info);
-                Ok(None)
-            }
-            MessageId::ModelDef => {
-                self.models = ModelDefinitions::decode(payload, self.version)?;
-                Ok(None)
-            }
-            _ => Ok(None),
-        }
-    }
-
-    fn accept_frame(
-        &mut self,
-        frame: FrameOfData,
-        rx: Stamp,
-        rx_wall: Instant,
-        src: SocketAddr,
-    ) -> Option<Received> {
-        let n = i64::from(frame.frame_number);
-        if let Some(prev) = self.last_frame_number.map(i64::from) {
-            if n <= prev && prev - n < RESTART_GAP {
-                self.counters.frames_out_of_order += 1;
-                return None;
-            }
-            if n > prev + 1 && n - prev < RESTART_GAP * 100 {
-                self.counters.frames_dropped += (n - prev - 1) as u64;
-            }
-        }
-        self.last_frame_number = Some(frame.frame_number);
         self.counters.frames += 1;
+        self.last_delivered = Some(frame.frame_number);
         if frame.suffix.tracked_models_changed()
             && self
                 .last_modeldef_request
                 .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
         {
-            // Best effort: the reply is picked up by later polls.
+            // Best effort: the reply is picked up by later reads.
             let _ = self.request_model_definitions();
         }
         // Mid-exposure on the local clock. A frame that straddled a step of Motive's clock
@@ -396,17 +608,34 @@ impl NatNetClient {
                 (None, self.last_latency_s)
             }
         };
+        let arrival = Stamp {
+            ns: c.rx.ns.saturating_sub((c.dg.queue_delay_s * 1e9) as u64),
+        };
         let capture = latency_s.map(|l| Stamp {
-            ns: rx.ns.saturating_sub((l.max(0.0) * 1e9) as u64),
+            ns: arrival.ns.saturating_sub((l.max(0.0) * 1e9) as u64),
         });
         Some(Received {
             frame,
-            rx,
-            rx_wall,
+            rx: c.rx,
+            rx_wall: c.rx_wall,
+            arrival,
+            arrival_source: c.dg.arrival,
+            queue_delay_s: c.dg.queue_delay_s,
             capture,
             timing,
-            source: src,
+            source: c.dg.src,
         })
+    }
+
+    fn maybe_keepalive(&mut self) -> Result<(), ClientError> {
+        if self.cfg.transport == MocapTransport::Unicast
+            && self.last_keepalive.elapsed() >= self.opts.keepalive_period
+        {
+            message::encode_empty(MessageId::KeepAlive, &mut self.out);
+            self.send_command()?;
+            self.last_keepalive = Instant::now();
+        }
+        Ok(())
     }
 
     fn is_server(&self, src: SocketAddr) -> bool {
@@ -423,6 +652,7 @@ impl NatNetClient {
             frame_number: r.frame.frame_number,
             capture: r.capture,
             rx: r.rx,
+            arrival: r.arrival,
             system_latency_s: r.timing.map(|t| t.system_latency_s),
             vehicle: body_by_name(bodies, &self.models, &self.cfg.vehicle_body, up),
             target: self
@@ -445,6 +675,10 @@ impl NatNetClient {
     pub fn counters(&self) -> &PacketCounters {
         &self.counters
     }
+    /// What the last [`drain`](Self::drain) (or [`flush`](Self::flush)) found.
+    pub fn last_drain(&self) -> DrainStats {
+        self.last_drain
+    }
     pub fn clock_hz(&self) -> Option<u64> {
         self.server_info.as_ref().and_then(|i| i.clock_hz)
     }
@@ -452,25 +686,52 @@ impl NatNetClient {
     pub fn command_local_addr(&self) -> Option<SocketAddr> {
         self.cmd.local_addr().ok()
     }
+    /// Where arrival times come from (kernel stamps, or the read time where there are none).
+    pub fn arrival_source(&self) -> ArrivalSource {
+        self.cmd.arrival_source()
+    }
+    /// Bytes queued on the client's sockets now (`None` where the platform does not say).
+    pub fn queued_bytes(&self) -> Option<u64> {
+        self.sockets()
+            .iter()
+            .map(|s| s.queued_bytes())
+            .try_fold(0u64, |a, b| b.map(|b| a + b))
+    }
+    /// The receive buffer of the socket frames arrive on, bytes (what the queue can hold).
+    pub fn receive_buffer_bytes(&self) -> Option<u64> {
+        self.data
+            .as_ref()
+            .unwrap_or(&self.cmd)
+            .receive_buffer_bytes()
+    }
+    /// Datagrams the kernel dropped on the client's full sockets (`None` where not counted).
+    pub fn kernel_drops(&self) -> Option<u64> {
+        self.sockets()
+            .iter()
+            .map(|s| s.kernel_drops())
+            .try_fold(0u64, |a, b| b.map(|b| a + u64::from(b)))
+    }
 }
 
-fn is_timeout(e: &io::Error) -> bool {
-    matches!(
-        e.kind(),
-        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
-    )
+fn command_socket(cfg: &MocapConfig) -> Result<StampedSocket, ClientError> {
+    let s = UdpSocket::bind(SocketAddrV4::new(cfg.local_addr, 0))
+        .map_err(io_err("bind command socket"))?;
+    // Unicast frames arrive here (and in multicast, Motive's unicast copies): a burst while
+    // the reader is busy must not overflow the default ~200 kB.
+    let _ = socket2::SockRef::from(&s).set_recv_buffer_size(RECV_BUFFER_BYTES);
+    StampedSocket::new(s).map_err(io_err("configure command socket"))
 }
 
-fn multicast_socket(cfg: &MocapConfig) -> Result<UdpSocket, ClientError> {
+fn multicast_socket(cfg: &MocapConfig) -> Result<StampedSocket, ClientError> {
     let s = Socket::new(Domain::IPV4, Type::DGRAM, Some(Protocol::UDP))
         .map_err(io_err("create data socket"))?;
     s.set_reuse_address(true)
         .map_err(io_err("set SO_REUSEADDR on data socket"))?;
     // Best effort: a larger buffer absorbs bursts when the flight loop is briefly busy.
-    let _ = s.set_recv_buffer_size(1 << 20);
+    let _ = s.set_recv_buffer_size(RECV_BUFFER_BYTES);
     s.bind(&SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, cfg.data_port).into())
         .map_err(io_err("bind data socket"))?;
     s.join_multicast_v4(&cfg.multicast_group, &cfg.local_addr)
         .map_err(io_err("join the multicast group (check mocap.local_addr)"))?;
-    Ok(s.into())
+    StampedSocket::new(s.into()).map_err(io_err("configure data socket"))
 }

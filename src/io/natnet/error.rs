@@ -98,8 +98,17 @@ pub struct PacketCounters {
     pub foreign_source: u64,
     /// Gaps in the frame number sequence (frames Motive numbered but we never saw).
     pub frames_dropped: u64,
-    /// Frames whose number went backwards or repeated (duplicate / reordered datagrams).
+    /// Frames whose number was below one already seen (reordered datagrams), dropped.
     pub frames_out_of_order: u64,
+    /// Frames whose number was the one last seen: the same frame delivered again (Motive in
+    /// multicast also unicasts to registered clients, so each frame arrives twice), dropped.
+    pub frames_duplicate: u64,
+    /// Frames read in the same drain as a newer one and never decoded: the client hands
+    /// over only the newest (`NatNetClient::poll_newest`).
+    pub frames_superseded: u64,
+    /// Datagrams whose kernel arrival stamp was after the read or implausibly old (the wall
+    /// clock stepped in between): their queue delay was clamped.
+    pub arrival_implausible: u64,
     /// Frames whose ticks gave no plausible latency (running backwards, or beyond
     /// `MAX_SYSTEM_LATENCY_S`: the Motive PC's clock stepped between exposure and transmit).
     /// They are stamped with the last plausible latency instead.

@@ -5,8 +5,10 @@
 //! * [`model_def`] — NAT_MODELDEF (id 5): rigid-body names → ids
 //! * [`frame`] — NAT_FRAMEOFDATA (id 7): rigid bodies and the frame's clocks
 //! * [`pose`] — Motive → world frame (position and orientation) and latencies
+//! * [`socket`] — a non-blocking UDP socket with kernel arrival stamps, queue depth and the
+//!   kernel's drop count
 //! * [`client`] — the UDP client: command channel (connect, model definitions, keep-alive),
-//!   multicast or unicast data, source filtering, counters
+//!   multicast or unicast data, source filtering, draining to the newest frame, counters
 //!
 //! # Why our own codec and not the `natnet` crate (0.1.0)
 //!
@@ -39,10 +41,11 @@ pub mod model_def;
 pub mod monitor;
 pub mod pose;
 pub mod server_info;
+pub mod socket;
 pub mod version;
 pub mod wire;
 
-pub use client::{ClientError, ClientOptions, NatNetClient, Received};
+pub use client::{ClientError, ClientOptions, DrainStats, NatNetClient, Received};
 pub use error::{DecodeError, ErrorKind, PacketCounters};
 pub use frame::{FrameOfData, FrameSuffix, RigidBodyData};
 pub use message::MessageId;
@@ -52,4 +55,5 @@ pub use pose::{
     body_by_name, check_latency, frame_timing, world_pose,
 };
 pub use server_info::ServerInfo;
+pub use socket::{ArrivalSource, StampedSocket};
 pub use version::{Layout, NatNetVersion};

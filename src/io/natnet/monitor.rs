@@ -98,3 +98,73 @@ impl StreamMonitor {
         }
     }
 }
+
+/// How far behind the stream the reader is: each frame's queue delay (kernel arrival →
+/// read), its age at read (camera mid-exposure → read), and the bytes found queued. Samples
+/// are thinned evenly past 65 536 (`runtime::timing::Decimator`), so a long listen stays in
+/// bounded memory. Pure bookkeeping.
+#[derive(Debug, Clone, Default)]
+pub struct QueueMonitor {
+    delay_us: Vec<f64>,
+    age_ms: Vec<f64>,
+    delay_keep: crate::runtime::timing::Decimator,
+    age_keep: crate::runtime::timing::Decimator,
+    pub queued_bytes_max: u64,
+    pub queued_bytes_last: Option<u64>,
+    first_rx_s: Option<f64>,
+    last_rx_s: f64,
+    frames: u64,
+}
+
+/// [`QueueMonitor`]'s figures.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct QueueSummary {
+    /// Frames handed over per second of receive time.
+    pub rate_read_hz: Option<f64>,
+    pub queue_delay_p50_us: Option<f64>,
+    pub queue_delay_p99_us: Option<f64>,
+    pub queue_delay_max_us: Option<f64>,
+    /// Camera mid-exposure → read (`None` without Motive's clock rate).
+    pub age_at_read_p50_ms: Option<f64>,
+    pub age_at_read_p99_ms: Option<f64>,
+    pub age_at_read_max_ms: Option<f64>,
+    /// Most bytes queued on the client's sockets before a read (`ss -m`'s `r`).
+    pub queued_bytes_max: u64,
+}
+
+impl QueueMonitor {
+    /// One frame read at `rx_s` (local clock) after `queue_delay_s` in the queue, captured
+    /// `age_s` before the read; `queued` bytes were waiting just before it was read.
+    pub fn add(&mut self, rx_s: f64, queue_delay_s: f64, age_s: Option<f64>, queued: Option<u64>) {
+        self.frames += 1;
+        self.first_rx_s.get_or_insert(rx_s);
+        self.last_rx_s = rx_s;
+        self.delay_keep
+            .push(&mut self.delay_us, queue_delay_s * 1e6, false);
+        if let Some(a) = age_s {
+            self.age_keep.push(&mut self.age_ms, a * 1e3, false);
+        }
+        if let Some(q) = queued {
+            self.queued_bytes_max = self.queued_bytes_max.max(q);
+        }
+        self.queued_bytes_last = queued;
+    }
+
+    pub fn summary(&self) -> QueueSummary {
+        let p = crate::scorecard::percentile;
+        let max = |v: &[f64]| v.iter().copied().reduce(f64::max);
+        let span = self.first_rx_s.map(|f| self.last_rx_s - f);
+        QueueSummary {
+            rate_read_hz: span
+                .filter(|s| *s > 0.0)
+                .map(|s| (self.frames - 1) as f64 / s),
+            queue_delay_p50_us: p(&self.delay_us, 50.0),
+            queue_delay_p99_us: p(&self.delay_us, 99.0),
+            queue_delay_max_us: max(&self.delay_us),
+            age_at_read_p50_ms: p(&self.age_ms, 50.0),
+            age_at_read_p99_ms: p(&self.age_ms, 99.0),
+            age_at_read_max_ms: max(&self.age_ms),
+            queued_bytes_max: self.queued_bytes_max,
+        }
+    }
+}

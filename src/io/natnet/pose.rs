@@ -7,8 +7,9 @@
 //!   server stamps three ticks of its high-resolution clock: mid-exposure, data received and
 //!   transmit. System latency = (transmit − mid-exposure) / f, software latency =
 //!   (transmit − data received) / f (what OptiTrack's SampleClient prints). The client maps
-//!   mid-exposure onto the local clock as `receive time − system latency`: the network
-//!   transit on a mocap LAN (tens of µs) is the only part left out.
+//!   mid-exposure onto the local clock as `arrival time − system latency`, the arrival being
+//!   the kernel's receive stamp (`super::socket`), not the moment the datagram was read: the
+//!   network transit on a mocap LAN (tens of µs) is the only part left out.
 
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -132,6 +133,9 @@ pub struct MocapSample {
     /// Camera mid-exposure on the local clock (`None` without the server clock rate).
     pub capture: Option<crate::time::Stamp>,
     pub rx: crate::time::Stamp,
+    /// When the datagram reached the socket, on the local clock (the read time where the
+    /// platform gives no kernel stamp).
+    pub arrival: crate::time::Stamp,
     pub system_latency_s: Option<f64>,
     /// `mocap.vehicle_body`.
     pub vehicle: Result<BodyPose, BodyError>,

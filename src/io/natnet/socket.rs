@@ -1,0 +1,472 @@
+//! A UDP socket that says when each datagram arrived, how much is queued behind it, and how
+//! many the kernel threw away — the facts a mocap client needs to know the age of its data.
+//!
+//! The age of a pose is `now − camera mid-exposure`. Motive's ticks give `transmit −
+//! mid-exposure`; the rest is the time from the wire to our read, which a receive timestamp
+//! taken at *read* time hides (a datagram that sat in the socket queue for 10 s looks fresh).
+//! On Linux the kernel stamps every datagram on arrival (`SO_TIMESTAMPNS`, delivered as an
+//! `SCM_TIMESTAMPNS` control message by `recvmsg(2)`), counts the datagrams it dropped
+//! because the queue was full (`SO_RXQ_OVFL`), and reports the bytes queued (`SO_MEMINFO`,
+//! what `ss -m` shows as `r`). Elsewhere the read time stands in for the arrival and
+//! [`ArrivalSource::ReadTime`] says so.
+//!
+//! The kernel's stamp is on `CLOCK_REALTIME`; the flight clock is monotonic (or simulated).
+//! The two are never compared: a datagram's **queue delay** is `realtime at read − realtime
+//! at arrival`, both read within microseconds of each other, and its arrival on the flight
+//! clock is `read time − queue delay`. A step of the wall clock between the two readings
+//! would make the delay negative or huge; it is then clamped (to 0 or [`MAX_QUEUE_DELAY_S`])
+//! and counted by the caller.
+//!
+//! Reads never block (`MSG_DONTWAIT`); waiting is [`wait_readable`] (`poll(2)` on every
+//! socket at once), so a client can drain all its sockets without a timeout per datagram.
+
+use std::io;
+use std::net::{SocketAddr, UdpSocket};
+use std::time::Duration;
+
+/// A queue delay beyond this is not believed (the wall clock stepped between arrival and
+/// read), s: clamped to it.
+pub const MAX_QUEUE_DELAY_S: f64 = 60.0;
+
+/// Where a datagram's arrival time came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ArrivalSource {
+    /// The kernel's receive timestamp (`SO_TIMESTAMPNS`).
+    Kernel,
+    /// No kernel timestamp on this platform (or it was refused): the read time.
+    ReadTime,
+}
+
+/// One datagram read into the caller's buffer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Datagram {
+    pub len: usize,
+    pub src: SocketAddr,
+    /// Arrival → read, s (0 with [`ArrivalSource::ReadTime`]); clamped to
+    /// `[0, MAX_QUEUE_DELAY_S]`.
+    pub queue_delay_s: f64,
+    /// The kernel's stamp was implausible (after the read, or older than
+    /// [`MAX_QUEUE_DELAY_S`]): the wall clock stepped between arrival and read.
+    pub delay_clamped: bool,
+    pub arrival: ArrivalSource,
+}
+
+/// A non-blocking UDP socket with arrival stamps.
+#[derive(Debug)]
+pub struct StampedSocket {
+    sock: UdpSocket,
+    kernel_stamps: bool,
+    overflow_counter: bool,
+    /// The kernel's count of datagrams dropped on a full queue, as of the last read that
+    /// carried it.
+    kernel_drops: u32,
+}
+
+impl StampedSocket {
+    /// Wrap `sock`: non-blocking, with kernel arrival stamps and drop counts asked for.
+    pub fn new(sock: UdpSocket) -> io::Result<Self> {
+        sock.set_nonblocking(true)?;
+        let kernel_stamps = enable(&sock, sys::TIMESTAMP_OPT);
+        let overflow_counter = enable(&sock, sys::OVERFLOW_OPT);
+        Ok(Self {
+            sock,
+            kernel_stamps,
+            overflow_counter,
+            kernel_drops: 0,
+        })
+    }
+
+    pub fn socket(&self) -> &UdpSocket {
+        &self.sock
+    }
+
+    pub fn local_addr(&self) -> io::Result<SocketAddr> {
+        self.sock.local_addr()
+    }
+
+    pub fn send_to(&self, buf: &[u8], to: SocketAddr) -> io::Result<usize> {
+        self.sock.send_to(buf, to)
+    }
+
+    /// Where arrival times come from on this socket.
+    pub fn arrival_source(&self) -> ArrivalSource {
+        if self.kernel_stamps {
+            ArrivalSource::Kernel
+        } else {
+            ArrivalSource::ReadTime
+        }
+    }
+
+    /// Datagrams the kernel dropped because this socket's queue was full, since it was
+    /// opened (`None` where the kernel does not count them).
+    pub fn kernel_drops(&self) -> Option<u32> {
+        self.overflow_counter.then_some(self.kernel_drops)
+    }
+
+    /// Bytes queued for reading, kernel accounting included (`ss -m`'s `r`); `None` where
+    /// unknown.
+    pub fn queued_bytes(&self) -> Option<u64> {
+        sys::queued_bytes(&self.sock)
+    }
+
+    /// The receive buffer's size, bytes (what the queue can hold before the kernel drops).
+    pub fn receive_buffer_bytes(&self) -> Option<u64> {
+        socket2::SockRef::from(&self.sock)
+            .recv_buffer_size()
+            .ok()
+            .map(|b| b as u64)
+    }
+
+    /// Read one queued datagram into `buf`, or `Ok(None)` if none is queued. Never blocks.
+    pub fn try_recv(&mut self, buf: &mut [u8]) -> io::Result<Option<Datagram>> {
+        let r = if self.kernel_stamps || self.overflow_counter {
+            sys::recv_stamped(&self.sock, buf)
+        } else {
+            self.sock.recv_from(buf).map(|(n, src)| sys::Raw {
+                len: n,
+                src,
+                arrival_ns: None,
+                drops: None,
+            })
+        };
+        let raw = match r {
+            Ok(raw) => raw,
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(None),
+            // A port-unreachable ICMP for something we sent (a server not up yet) shows as a
+            // refused receive on Linux: nothing to read, not a failure.
+            Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => return Ok(None),
+            Err(e) => return Err(e),
+        };
+        if let Some(d) = raw.drops {
+            self.kernel_drops = d;
+        }
+        let (queue_delay_s, delay_clamped, arrival) = match raw.arrival_ns {
+            Some(at) => {
+                let d = (sys::realtime_ns() - at) as f64 * 1e-9;
+                let clamped = !(0.0..=MAX_QUEUE_DELAY_S).contains(&d);
+                (
+                    d.clamp(0.0, MAX_QUEUE_DELAY_S),
+                    clamped,
+                    ArrivalSource::Kernel,
+                )
+            }
+            None => (0.0, false, ArrivalSource::ReadTime),
+        };
+        Ok(Some(Datagram {
+            len: raw.len,
+            src: raw.src,
+            queue_delay_s,
+            delay_clamped,
+            arrival,
+        }))
+    }
+}
+
+fn enable(sock: &UdpSocket, opt: Option<i32>) -> bool {
+    opt.is_some_and(|o| sys::set_flag(sock, o))
+}
+
+/// Wait until any of `socks` has a datagram queued, or `timeout` passes. Returns whether
+/// one is readable. A signal interrupting the wait counts as "nothing yet".
+pub fn wait_readable(socks: &[&StampedSocket], timeout: Duration) -> io::Result<bool> {
+    sys::poll_readable(socks.iter().map(|s| &s.sock), timeout)
+}
+
+#[cfg(target_os = "linux")]
+mod sys {
+    use std::io;
+    use std::mem::{MaybeUninit, size_of};
+    use std::net::{Ipv4Addr, Ipv6Addr, SocketAddr, SocketAddrV4, SocketAddrV6, UdpSocket};
+    use std::os::fd::AsRawFd;
+    use std::time::Duration;
+
+    pub const TIMESTAMP_OPT: Option<i32> = Some(libc::SO_TIMESTAMPNS);
+    pub const OVERFLOW_OPT: Option<i32> = Some(libc::SO_RXQ_OVFL);
+
+    pub struct Raw {
+        pub len: usize,
+        pub src: SocketAddr,
+        /// CLOCK_REALTIME at arrival, ns.
+        pub arrival_ns: Option<i128>,
+        pub drops: Option<u32>,
+    }
+
+    pub fn set_flag(sock: &UdpSocket, opt: i32) -> bool {
+        let one: libc::c_int = 1;
+        // SAFETY: a valid socket fd and a c_int option value of the size given.
+        let r = unsafe {
+            libc::setsockopt(
+                sock.as_raw_fd(),
+                libc::SOL_SOCKET,
+                opt,
+                (&one as *const libc::c_int).cast(),
+                size_of::<libc::c_int>() as libc::socklen_t,
+            )
+        };
+        r == 0
+    }
+
+    pub fn realtime_ns() -> i128 {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: clock_gettime writes one timespec we own.
+        unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut ts) };
+        i128::from(ts.tv_sec) * 1_000_000_000 + i128::from(ts.tv_nsec)
+    }
+
+    pub fn queued_bytes(sock: &UdpSocket) -> Option<u64> {
+        // SK_MEMINFO_VARS is 9 on current kernels; room for more does no harm.
+        let mut info = [0u32; 16];
+        let mut len = size_of::<[u32; 16]>() as libc::socklen_t;
+        // SAFETY: a valid fd, and a buffer of `len` bytes the kernel fills up to `len`.
+        let r = unsafe {
+            libc::getsockopt(
+                sock.as_raw_fd(),
+                libc::SOL_SOCKET,
+                libc::SO_MEMINFO,
+                info.as_mut_ptr().cast(),
+                &mut len,
+            )
+        };
+        (r == 0).then(|| u64::from(info[libc::SK_MEMINFO_RMEM_ALLOC as usize]))
+    }
+
+    /// Control-message room: one timespec and one u32, each with its header, aligned.
+    const CONTROL_WORDS: usize = 16;
+
+    pub fn recv_stamped(sock: &UdpSocket, buf: &mut [u8]) -> io::Result<Raw> {
+        let mut iov = libc::iovec {
+            iov_base: buf.as_mut_ptr().cast(),
+            iov_len: buf.len(),
+        };
+        let mut addr = MaybeUninit::<libc::sockaddr_storage>::zeroed();
+        let mut control = [0u64; CONTROL_WORDS];
+        // SAFETY: msghdr is plain data; every pointer set below outlives the call.
+        let mut msg: libc::msghdr = unsafe { std::mem::zeroed() };
+        msg.msg_name = addr.as_mut_ptr().cast();
+        msg.msg_namelen = size_of::<libc::sockaddr_storage>() as libc::socklen_t;
+        msg.msg_iov = &mut iov;
+        msg.msg_iovlen = 1;
+        msg.msg_control = control.as_mut_ptr().cast();
+        msg.msg_controllen = size_of::<[u64; CONTROL_WORDS]>() as _;
+        // SAFETY: a valid fd and a msghdr whose buffers are ours and sized as declared.
+        let n = unsafe { libc::recvmsg(sock.as_raw_fd(), &mut msg, libc::MSG_DONTWAIT) };
+        if n < 0 {
+            return Err(io::Error::last_os_error());
+        }
+        let mut arrival_ns = None;
+        let mut drops = None;
+        // SAFETY: walking the control messages the kernel wrote, with the libc macros that
+        // bound every step by msg_controllen; payloads are read unaligned.
+        unsafe {
+            let mut c = libc::CMSG_FIRSTHDR(&msg);
+            while !c.is_null() {
+                let h = &*c;
+                if h.cmsg_level == libc::SOL_SOCKET {
+                    if h.cmsg_type == libc::SCM_TIMESTAMPNS {
+                        let ts: libc::timespec =
+                            std::ptr::read_unaligned(libc::CMSG_DATA(c).cast());
+                        arrival_ns =
+                            Some(i128::from(ts.tv_sec) * 1_000_000_000 + i128::from(ts.tv_nsec));
+                    } else if h.cmsg_type == libc::SO_RXQ_OVFL {
+                        drops = Some(std::ptr::read_unaligned(libc::CMSG_DATA(c).cast::<u32>()));
+                    }
+                }
+                c = libc::CMSG_NXTHDR(&msg, c);
+            }
+        }
+        // SAFETY: the kernel wrote msg_namelen bytes of a sockaddr of the family it names.
+        let src = unsafe { sockaddr(addr.as_ptr(), msg.msg_namelen) }
+            .ok_or_else(|| io::Error::other("datagram from an address of unknown family"))?;
+        Ok(Raw {
+            len: (n as usize).min(buf.len()),
+            src,
+            arrival_ns,
+            drops,
+        })
+    }
+
+    unsafe fn sockaddr(
+        a: *const libc::sockaddr_storage,
+        len: libc::socklen_t,
+    ) -> Option<SocketAddr> {
+        // SAFETY (caller): `a` points at a sockaddr_storage the kernel filled.
+        let family = unsafe { (*a).ss_family } as libc::c_int;
+        match family {
+            libc::AF_INET if len as usize >= size_of::<libc::sockaddr_in>() => {
+                // SAFETY: the family says sockaddr_in, and it is long enough.
+                let s = unsafe { &*a.cast::<libc::sockaddr_in>() };
+                Some(SocketAddr::V4(SocketAddrV4::new(
+                    Ipv4Addr::from(u32::from_be(s.sin_addr.s_addr)),
+                    u16::from_be(s.sin_port),
+                )))
+            }
+            libc::AF_INET6 if len as usize >= size_of::<libc::sockaddr_in6>() => {
+                // SAFETY: the family says sockaddr_in6, and it is long enough.
+                let s = unsafe { &*a.cast::<libc::sockaddr_in6>() };
+                Some(SocketAddr::V6(SocketAddrV6::new(
+                    Ipv6Addr::from(s.sin6_addr.s6_addr),
+                    u16::from_be(s.sin6_port),
+                    s.sin6_flowinfo,
+                    s.sin6_scope_id,
+                )))
+            }
+            _ => None,
+        }
+    }
+
+    pub fn poll_readable<'a>(
+        socks: impl Iterator<Item = &'a UdpSocket>,
+        timeout: Duration,
+    ) -> io::Result<bool> {
+        let mut fds: Vec<libc::pollfd> = socks
+            .map(|s| libc::pollfd {
+                fd: s.as_raw_fd(),
+                events: libc::POLLIN,
+                revents: 0,
+            })
+            .collect();
+        // Round up: a 0.3 ms wait must not become a busy 0 ms poll.
+        let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as libc::c_int;
+        // SAFETY: a valid array of pollfd of the length given.
+        let r = unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, ms) };
+        if r < 0 {
+            let e = io::Error::last_os_error();
+            if e.kind() == io::ErrorKind::Interrupted {
+                return Ok(false);
+            }
+            return Err(e);
+        }
+        Ok(r > 0)
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+mod sys {
+    use std::io;
+    use std::net::{SocketAddr, UdpSocket};
+    use std::time::{Duration, Instant};
+
+    pub const TIMESTAMP_OPT: Option<i32> = None;
+    pub const OVERFLOW_OPT: Option<i32> = None;
+
+    pub struct Raw {
+        pub len: usize,
+        pub src: SocketAddr,
+        pub arrival_ns: Option<i128>,
+        pub drops: Option<u32>,
+    }
+
+    pub fn set_flag(_: &UdpSocket, _: i32) -> bool {
+        false
+    }
+    pub fn realtime_ns() -> i128 {
+        0
+    }
+    pub fn queued_bytes(_: &UdpSocket) -> Option<u64> {
+        None
+    }
+    pub fn recv_stamped(sock: &UdpSocket, buf: &mut [u8]) -> io::Result<Raw> {
+        sock.recv_from(buf).map(|(len, src)| Raw {
+            len,
+            src,
+            arrival_ns: None,
+            drops: None,
+        })
+    }
+    /// Without poll(2) here: peek each socket until one has data or the time is up.
+    pub fn poll_readable<'a>(
+        socks: impl Iterator<Item = &'a UdpSocket>,
+        timeout: Duration,
+    ) -> io::Result<bool> {
+        let socks: Vec<&UdpSocket> = socks.collect();
+        let until = Instant::now() + timeout;
+        let mut b = [0u8; 1];
+        loop {
+            for s in &socks {
+                match s.peek_from(&mut b) {
+                    Ok(_) => return Ok(true),
+                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
+                    Err(e) => return Err(e),
+                }
+            }
+            if Instant::now() >= until {
+                return Ok(false);
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::net::Ipv4Addr;
+
+    fn pair() -> (UdpSocket, StampedSocket) {
+        let rx = UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)).unwrap();
+        let tx = UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)).unwrap();
+        tx.connect(rx.local_addr().unwrap()).unwrap();
+        (tx, StampedSocket::new(rx).unwrap())
+    }
+
+    #[test]
+    fn given_nothing_queued_then_a_read_returns_none_at_once() {
+        let (_tx, mut rx) = pair();
+        let mut buf = [0u8; 64];
+        let t = std::time::Instant::now();
+        assert!(rx.try_recv(&mut buf).unwrap().is_none());
+        assert!(t.elapsed() < Duration::from_millis(50));
+        assert!(!wait_readable(&[&rx], Duration::from_millis(5)).unwrap());
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn given_a_datagram_left_queued_then_its_queue_delay_is_how_long_it_waited() {
+        let (tx, mut rx) = pair();
+        assert_eq!(rx.arrival_source(), ArrivalSource::Kernel);
+        tx.send(b"first").unwrap();
+        assert!(wait_readable(&[&rx], Duration::from_secs(1)).unwrap());
+        let queued = rx.queued_bytes().unwrap();
+        assert!(queued >= 5, "{queued} bytes queued");
+        std::thread::sleep(Duration::from_millis(30));
+        let mut buf = [0u8; 64];
+        let d = rx.try_recv(&mut buf).unwrap().unwrap();
+        assert_eq!(&buf[..d.len], b"first");
+        assert_eq!(d.src, tx.local_addr().unwrap());
+        assert_eq!(d.arrival, ArrivalSource::Kernel);
+        // It sat in the queue for the 30 ms sleep (and not much more on a quiet machine).
+        assert!(d.queue_delay_s >= 0.029, "{}", d.queue_delay_s);
+        assert!(d.queue_delay_s < 5.0, "{}", d.queue_delay_s);
+        assert!(!d.delay_clamped);
+        assert_eq!(rx.queued_bytes(), Some(0));
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn given_a_queue_that_overflows_then_the_kernel_drops_are_counted() {
+        let (tx, mut rx) = pair();
+        socket2::SockRef::from(rx.socket())
+            .set_recv_buffer_size(4096)
+            .unwrap();
+        let payload = [7u8; 1000];
+        for _ in 0..200 {
+            tx.send(&payload).unwrap();
+        }
+        let mut buf = [0u8; 2048];
+        let mut read = 0;
+        while rx.try_recv(&mut buf).unwrap().is_some() {
+            read += 1;
+        }
+        assert!(read > 0 && read < 200, "{read} read");
+        // The kernel reports the count on the next datagram it queues after dropping.
+        tx.send(b"after").unwrap();
+        assert!(wait_readable(&[&rx], Duration::from_secs(1)).unwrap());
+        assert!(rx.try_recv(&mut buf).unwrap().is_some());
+        let drops = rx.kernel_drops().unwrap();
+        assert_eq!(u64::from(drops) + read, 200, "{drops} dropped, {read} read");
+    }
+}
