@@ -381,7 +381,7 @@ fn status_text(mon: &StreamMonitor, queue: &QueueMonitor, client: &NatNetClient)
     );
     t += &format!(
         "\n  queue {} B now, {} B max (buffer {})  queue delay p50 {} µs p99 {} µs max {} µs  \
-         age at read p99 {} ms  kernel drops {}  ({})",
+         mocap age (at read) p99 {} ms  kernel drops {}  ({})",
         queue
             .queued_bytes_last
             .map_or_else(|| "?".into(), |b| b.to_string()),
@@ -392,7 +392,7 @@ fn status_text(mon: &StreamMonitor, queue: &QueueMonitor, client: &NatNetClient)
         o(q.queue_delay_p50_us, 1.0, 0),
         o(q.queue_delay_p99_us, 1.0, 0),
         o(q.queue_delay_max_us, 1.0, 0),
-        o(q.age_at_read_p99_ms, 1.0, 2),
+        o(q.mocap_age_p99_ms, 1.0, 2),
         client
             .kernel_drops()
             .map_or_else(|| "not counted".into(), |d| d.to_string()),

@@ -157,10 +157,14 @@ fn mocap(cfg: &Config, opts: &CheckOptions, clock: Arc<dyn Clock>, out: &mut Vec
     }
     let started = Instant::now();
     let (mut frames, mut vehicle) = (0u64, 0u64);
+    let mut ages_ms = Vec::new();
     while started.elapsed() < opts.mocap_window {
         match client.recv_frame(Duration::from_millis(50)) {
             Ok(Some(r)) => {
                 frames += 1;
+                if let Some(c) = r.capture {
+                    ages_ms.push(r.rx.secs_since(c) * 1e3);
+                }
                 let s = client.sample(&r);
                 if s.vehicle.is_ok_and(|p| p.tracking_valid) {
                     vehicle += 1;
@@ -174,6 +178,34 @@ fn mocap(cfg: &Config, opts: &CheckOptions, clock: Arc<dyn Clock>, out: &mut Vec
         }
     }
     let secs = started.elapsed().as_secs_f64();
+    // How old the poses are when read (Motive's latency, the network, this host's queue):
+    // the vision forwarded to the EKF must be younger than autopilot.vision_max_age_ms.
+    let limit_ms = cfg.autopilot.vision_max_age_ms;
+    let c = client.counters();
+    match crate::scorecard::percentile(&ages_ms, 99.0) {
+        Some(p99) => out.push(line(
+            "mocap age",
+            p99 <= limit_ms,
+            format!(
+                "p99 {p99:.1} ms camera → read (limit autopilot.vision_max_age_ms = {limit_ms} \
+                 ms); {} duplicate and {} out-of-order frames dropped; arrival stamps: {}",
+                c.frames_duplicate,
+                c.frames_out_of_order,
+                match client.arrival_source() {
+                    crate::io::natnet::ArrivalSource::Kernel => "kernel",
+                    crate::io::natnet::ArrivalSource::ReadTime => "read time (no kernel stamps)",
+                }
+            ),
+        )),
+        None if frames > 0 => out.push(line(
+            "mocap age",
+            false,
+            "unknown: no server clock rate (is the command channel blocked?), so no frame's \
+             age can be measured"
+                .to_string(),
+        )),
+        None => {}
+    }
     let rate = vehicle as f64 / secs;
     out.push(line(
         "mocap rate",

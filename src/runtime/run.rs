@@ -3,26 +3,33 @@
 //! the addresses in the config changed.
 //!
 //! ```text
-//!  NatNet socket ──▶ control thread: recv frame → mission.step → Companion::tick ──▶ Link (SET_ATTITUDE_TARGET,
-//!                    (watchdog: a tick every          │        │                        vision pose; its own rx/
-//!                     2 mocap periods without frames) │        └─▶ log sender ──▶ writer thread (MCAP)
-//!                                                     ├─▶ arm thread (Dynamixel, blocking, 100 Hz)
-//!                                                     └─▶ command thread (engage, arm, LAND, disarm:
-//!                                                         exchanges that wait for ACKs)
+//!  NatNet sockets ─▶ control thread: drain → newest frame → pacer → mission.step → Companion::tick ──▶ Link (SET_ATTITUDE_TARGET,
+//!  (both, drained    (watchdog: a tick after two control   │        │                                vision pose; its own rx/
+//!   every tick)       periods without a frame to tick on)  │        └─▶ log sender ──▶ writer thread (MCAP)
+//!                                                          ├─▶ arm thread (Dynamixel, blocking, 100 Hz)
+//!                                                          └─▶ command thread (engage, arm, LAND, disarm:
+//!                                                              exchanges that wait for ACKs)
 //! ```
 //!
 //! **Threads, not tokio tasks.** The I/O layers landed as blocking sockets/ports with their
 //! own threads (`io::mavlink::Link` runs its receive and heartbeat threads, the NatNet client
-//! and the Dynamixel link are blocking by design). The latency that matters — NatNet packet
-//! receipt → SET_ATTITUDE_TARGET sent — is shortest with the control tick on the thread that
-//! reads the NatNet socket: no hand-off to an executor between the two. Everything that can
+//! and the Dynamixel link are blocking by design). The delay that matters — the newest
+//! frame → SET_ATTITUDE_TARGET sent — is shortest with the control tick on the thread that
+//! reads the NatNet sockets: no hand-off to an executor between the two. Everything that can
 //! block for longer than a tick (COMMAND_LONG with ACK and retries, the servo bus) runs on
 //! its own thread and talks to the control thread through channels and a mutex that is held
 //! for a copy.
 //!
-//! Timing: every tick's compute time (receipt → outputs ready) and the mocap→setpoint
-//! latency (NatNet receipt → `send_attitude_target` returned) are measured on the run's
-//! clock, logged on `/timing` and summarised in the [`RunReport`].
+//! **Never on old data.** Each pass reads every queued datagram and keeps only the newest
+//! frame (`NatNetClient::poll_newest`); the [`TickPacer`] ticks on it at
+//! `runtime.control_rate_hz` whatever the stream's rate (frames between feed the estimator);
+//! the queue left by the start-up is flushed before the first tick. Ages are measured from
+//! camera mid-exposure (derived from the kernel's arrival stamp), never from the read.
+//!
+//! Timing, per tick, on `/timing` and in the [`RunReport`]: compute time (read → outputs
+//! ready), latency (NatNet datagram read → SET_ATTITUDE_TARGET written), mocap age
+//! (mid-exposure of the newest vehicle frame → setpoint written) and queue delay (kernel
+//! arrival → read).
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};

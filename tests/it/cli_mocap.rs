@@ -360,7 +360,7 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
         q["queue_delay_p99_us"].as_f64().unwrap(),
         q["queue_delay_max_us"].as_f64().unwrap(),
         q["queued_bytes_max"],
-        q["age_at_read_p99_ms"].as_f64().unwrap(),
+        q["mocap_age_p99_ms"].as_f64().unwrap(),
         s["kernel_drops"],
     );
     // Every frame sent while it listened was read, in order, once.

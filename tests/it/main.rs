@@ -4,6 +4,7 @@
 mod cli_arm;
 mod cli_config;
 mod cli_fly_log;
+mod cli_fly_stop;
 mod cli_mocap;
 mod cli_policy;
 mod cli_realtime;

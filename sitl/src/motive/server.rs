@@ -80,8 +80,9 @@ pub struct MotiveConfig {
     /// switch that delivers twice.
     pub duplicate_sends: u32,
     /// In multicast, also unicast every frame to each client that connected on the command
-    /// port — what Motive does, so that a multicast client receives each frame twice (on its
-    /// data socket and on its command socket).
+    /// port, for as long as the server runs (a multicast client sends no keep-alives): the
+    /// stream of the duplicated-delivery flight, whose clients received every frame twice (on
+    /// their data socket and on their command socket).
     pub also_unicast: bool,
     /// Labeled markers streamed per body (frame size as in a real setup; not used by the client).
     pub markers_per_body: usize,
@@ -415,9 +416,11 @@ impl MotiveServer {
             Transport::Unicast => true,
         };
         if unicast {
-            let now = Instant::now();
-            self.clients
-                .retain(|_, seen| now.duration_since(*seen) < UNICAST_CLIENT_TIMEOUT);
+            if self.cfg.transport == Transport::Unicast {
+                let now = Instant::now();
+                self.clients
+                    .retain(|_, seen| now.duration_since(*seen) < UNICAST_CLIENT_TIMEOUT);
+            }
             for addr in self.clients.keys() {
                 for _ in 0..copies {
                     self.data.send_to(&self.out, addr)?;

@@ -287,7 +287,8 @@ pub fn run(
             clock: Arc::new(clock.clone()),
             stop: stop.clone(),
             use_arm: true,
-            max_duration_s: Some(600.0),
+            // A safety net well past the mission (real time runs it at wall speed).
+            max_duration_s: Some(600.0f64.max(2.0 * scenario.duration_s + 120.0)),
             natnet: Default::default(),
             controller: opts.controller.clone(),
             wall_latency: true,

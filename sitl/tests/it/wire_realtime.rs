@@ -232,7 +232,6 @@ fn given_a_240_hz_stream_delivered_twice_in_real_time_then_no_setpoint_comes_fro
         WireOptions {
             mocap_rate_hz: Some(240.0),
             mocap_duplicates: true,
-            keep_trace: secs <= 60.0,
             ..WireOptions::default()
         },
     );
@@ -244,9 +243,7 @@ fn given_a_240_hz_stream_delivered_twice_in_real_time_then_no_setpoint_comes_fro
     assert!(!r.has("mocap_stale"), "{:?}", rep.failsafes);
     assert_eq!(rep.mocap.out_of_order, 0);
     r.check_in_order();
-    if secs <= 60.0 {
-        r.check_ages_against_the_world();
-    }
+    r.check_ages_against_the_world();
     // Every frame came twice: one copy read as the frame, the other counted as a duplicate
     // (the last one or two may still be in flight when the companion stops).
     let frames = rep.frames_rx + rep.mocap.superseded;

@@ -124,10 +124,12 @@ pub struct QueueSummary {
     pub queue_delay_p50_us: Option<f64>,
     pub queue_delay_p99_us: Option<f64>,
     pub queue_delay_max_us: Option<f64>,
-    /// Camera mid-exposure → read (`None` without Motive's clock rate).
-    pub age_at_read_p50_ms: Option<f64>,
-    pub age_at_read_p99_ms: Option<f64>,
-    pub age_at_read_max_ms: Option<f64>,
+    /// The age of each frame when it was read: camera mid-exposure → read (a listener
+    /// writes no setpoint; in flight the same keys run to the setpoint written). `None`
+    /// without Motive's clock rate.
+    pub mocap_age_p50_ms: Option<f64>,
+    pub mocap_age_p99_ms: Option<f64>,
+    pub mocap_age_max_ms: Option<f64>,
     /// Most bytes queued on the client's sockets before a read (`ss -m`'s `r`).
     pub queued_bytes_max: u64,
 }
@@ -161,9 +163,9 @@ impl QueueMonitor {
             queue_delay_p50_us: p(&self.delay_us, 50.0),
             queue_delay_p99_us: p(&self.delay_us, 99.0),
             queue_delay_max_us: max(&self.delay_us),
-            age_at_read_p50_ms: p(&self.age_ms, 50.0),
-            age_at_read_p99_ms: p(&self.age_ms, 99.0),
-            age_at_read_max_ms: max(&self.age_ms),
+            mocap_age_p50_ms: p(&self.age_ms, 50.0),
+            mocap_age_p99_ms: p(&self.age_ms, 99.0),
+            mocap_age_max_ms: max(&self.age_ms),
             queued_bytes_max: self.queued_bytes_max,
         }
     }
