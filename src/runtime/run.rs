@@ -165,6 +165,9 @@ pub struct RunReport {
     /// NatNet frames whose ticks gave no plausible latency (Motive's clock stepped): stamped
     /// with the last plausible one (`PacketCounters::latency_implausible`).
     pub mocap_latency_implausible: u64,
+    /// NatNet datagrams whose kernel arrival stamp was not believed (the wall clock stepped
+    /// between arrival and read): stamped at their read (`PacketCounters::arrival_implausible`).
+    pub mocap_arrival_implausible: u64,
 }
 
 /// The NatNet client's side of the run: what it read, and what it did not act on.
@@ -512,11 +515,14 @@ fn control_loop(
             }
             if !pacer.admit(r.frame.frame_number) {
                 // A frame between ticks: the estimator takes it, the loop does not tick.
-                if let Some(s) = vehicle_sample(natnet, r).0 {
-                    companion.observe(&s);
-                    if companion.mocap_last() == Some(s.stamp) {
-                        newest_frame = Some(r.frame.frame_number);
+                match vehicle_sample(natnet, r).0 {
+                    Some(s) => {
+                        companion.observe(&s);
+                        if companion.mocap_last() == Some(s.stamp) {
+                            newest_frame = Some(r.frame.frame_number);
+                        }
                     }
+                    None => untracked += 1,
                 }
                 report.mocap.between_ticks += 1;
                 if let Some(tx) = &opts.on_tick {
@@ -556,6 +562,23 @@ fn control_loop(
                     ),
                     now,
                 );
+            }
+            let stamps_off = natnet.counters().arrival_implausible;
+            if stamps_off > report.mocap_arrival_implausible {
+                // The first, then every 1000th: a stepped wall clock, not a per-frame event.
+                let was = report.mocap_arrival_implausible;
+                if was == 0 || stamps_off / 1000 > was / 1000 {
+                    log_event(
+                        Level::Warning,
+                        "mocap",
+                        format!(
+                            "kernel arrival stamps disagree with the wall clock (stepped?): \
+                             frames stamped at their read instead ({stamps_off} so far)"
+                        ),
+                        now,
+                    );
+                }
+                report.mocap_arrival_implausible = stamps_off;
             }
             rx = Some(s.rx);
             queue_delay_us = Some(r.queue_delay_s * 1e6);

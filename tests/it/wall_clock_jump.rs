@@ -251,7 +251,9 @@ fn check(o: &Outcome, what: &str, min_sim_s: f64) {
     assert!(c["pos_max_m"].as_f64().unwrap() < 0.05, "{c}");
     // Every tick in the log, and the flight went on well past the step.
     assert_eq!(o.ticks_logged, o.ticks_run);
-    assert!(o.ticks_run as f64 >= c["frames_rx"].as_f64().unwrap());
+    // A tick on every frame received (120 Hz stream, 120 Hz loop), but the one the run
+    // ended on (the mission was done).
+    assert!(o.ticks_run as f64 + 1.0 >= c["frames_rx"].as_f64().unwrap());
     // Mid-flight: a good part of the run (take-off ≈ 5 % in, landing the last ≈ 15 %)
     // came after the step.
     assert!(

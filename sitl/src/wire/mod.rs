@@ -289,7 +289,12 @@ pub fn run(
             use_arm: true,
             // A safety net well past the mission (real time runs it at wall speed).
             max_duration_s: Some(600.0f64.max(2.0 * scenario.duration_s + 120.0)),
-            natnet: Default::default(),
+            // Lockstep: the world is frozen while a frame waits to be read, so the wait is
+            // no simulated time (and the estimator's stamps stay deterministic).
+            natnet: osprey::io::natnet::ClientOptions {
+                queue_delay_ages: realtime,
+                ..Default::default()
+            },
             controller: opts.controller.clone(),
             wall_latency: true,
             on_tick: Some(tick_tx),

@@ -76,6 +76,12 @@ pub struct ClientOptions {
     /// NatNet version to decode with, overriding the server's (`--natnet-version`); the
     /// config's `mocap.natnet_version` is used when this is `None`.
     pub forced_version: Option<NatNetVersion>,
+    /// Count the time a datagram waited in the socket queue (kernel arrival → read, on the
+    /// wall clock) into its age on the client's clock: `arrival = read − queue delay`. Off
+    /// only for a clock that stands still while datagrams wait — lockstep SITL, whose world
+    /// is frozen until the companion answers, so that a wait is no simulated time (and the
+    /// stamps stay deterministic). The queue delay is measured and reported either way.
+    pub queue_delay_ages: bool,
 }
 
 impl Default for ClientOptions {
@@ -85,6 +91,7 @@ impl Default for ClientOptions {
             keepalive_period: Duration::from_millis(1000),
             client_name: "osprey".into(),
             forced_version: None,
+            queue_delay_ages: true,
         }
     }
 }
@@ -383,7 +390,7 @@ impl NatNetClient {
             self.counters.foreign_source += 1;
             return Sorted::Other;
         }
-        if dg.delay_clamped {
+        if dg.stamp_implausible {
             self.counters.arrival_implausible += 1;
         }
         let buf = std::mem::take(&mut self.buf);
@@ -608,8 +615,13 @@ impl NatNetClient {
                 (None, self.last_latency_s)
             }
         };
+        let waited_s = if self.opts.queue_delay_ages {
+            c.dg.queue_delay_s
+        } else {
+            0.0
+        };
         let arrival = Stamp {
-            ns: c.rx.ns.saturating_sub((c.dg.queue_delay_s * 1e9) as u64),
+            ns: c.rx.ns.saturating_sub((waited_s * 1e9) as u64),
         };
         let capture = latency_s.map(|l| Stamp {
             ns: arrival.ns.saturating_sub((l.max(0.0) * 1e9) as u64),

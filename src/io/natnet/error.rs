@@ -107,7 +107,7 @@ pub struct PacketCounters {
     /// over only the newest (`NatNetClient::poll_newest`).
     pub frames_superseded: u64,
     /// Datagrams whose kernel arrival stamp was after the read or implausibly old (the wall
-    /// clock stepped in between): their queue delay was clamped.
+    /// clock stepped in between): stamped at their read instead.
     pub arrival_implausible: u64,
     /// Frames whose ticks gave no plausible latency (running backwards, or beyond
     /// `MAX_SYSTEM_LATENCY_S`: the Motive PC's clock stepped between exposure and transmit).

@@ -12,10 +12,11 @@
 //!
 //! The kernel's stamp is on `CLOCK_REALTIME`; the flight clock is monotonic (or simulated).
 //! The two are never compared: a datagram's **queue delay** is `realtime at read − realtime
-//! at arrival`, both read within microseconds of each other, and its arrival on the flight
-//! clock is `read time − queue delay`. A step of the wall clock between the two readings
-//! would make the delay negative or huge; it is then clamped (to 0 or [`MAX_QUEUE_DELAY_S`])
-//! and counted by the caller.
+//! at arrival`, and its arrival on the flight clock is `read time − queue delay`. A step of
+//! the wall clock between the two readings makes the delay negative or absurd (and under
+//! libfaketime the process's realtime differs from the kernel's for good): such a stamp is
+//! not believed — the read time stands in, exactly as without kernel stamps — and the
+//! datagram is flagged ([`Datagram::stamp_implausible`]) for the caller to count.
 //!
 //! Reads never block (`MSG_DONTWAIT`); waiting is [`wait_readable`] (`poll(2)` on every
 //! socket at once), so a client can drain all its sockets without a timeout per datagram.
@@ -25,8 +26,11 @@ use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
 /// A queue delay beyond this is not believed (the wall clock stepped between arrival and
-/// read), s: clamped to it.
+/// read), s: far more than a socket buffer holds at mocap rates (1 MiB ≈ 8 s at 120 Hz).
 pub const MAX_QUEUE_DELAY_S: f64 = 60.0;
+/// A kernel stamp this far after the read is not believed either, s (the two clock reads
+/// are microseconds apart; a little slack for their order).
+const MAX_STAMP_AFTER_READ_S: f64 = 0.001;
 
 /// Where a datagram's arrival time came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -43,12 +47,13 @@ pub enum ArrivalSource {
 pub struct Datagram {
     pub len: usize,
     pub src: SocketAddr,
-    /// Arrival → read, s (0 with [`ArrivalSource::ReadTime`]); clamped to
-    /// `[0, MAX_QUEUE_DELAY_S]`.
+    /// Arrival → read, s (0 with [`ArrivalSource::ReadTime`], or when the stamp is not
+    /// believed).
     pub queue_delay_s: f64,
     /// The kernel's stamp was implausible (after the read, or older than
-    /// [`MAX_QUEUE_DELAY_S`]): the wall clock stepped between arrival and read.
-    pub delay_clamped: bool,
+    /// [`MAX_QUEUE_DELAY_S`]: the wall clock stepped between arrival and read): the read
+    /// time was used.
+    pub stamp_implausible: bool,
     pub arrival: ArrivalSource,
 }
 
@@ -141,15 +146,14 @@ impl StampedSocket {
         if let Some(d) = raw.drops {
             self.kernel_drops = d;
         }
-        let (queue_delay_s, delay_clamped, arrival) = match raw.arrival_ns {
+        let (queue_delay_s, stamp_implausible, arrival) = match raw.arrival_ns {
             Some(at) => {
                 let d = (sys::realtime_ns() - at) as f64 * 1e-9;
-                let clamped = !(0.0..=MAX_QUEUE_DELAY_S).contains(&d);
-                (
-                    d.clamp(0.0, MAX_QUEUE_DELAY_S),
-                    clamped,
-                    ArrivalSource::Kernel,
-                )
+                if (-MAX_STAMP_AFTER_READ_S..=MAX_QUEUE_DELAY_S).contains(&d) {
+                    (d.max(0.0), false, ArrivalSource::Kernel)
+                } else {
+                    (0.0, true, ArrivalSource::ReadTime)
+                }
             }
             None => (0.0, false, ArrivalSource::ReadTime),
         };
@@ -157,7 +161,7 @@ impl StampedSocket {
             len: raw.len,
             src: raw.src,
             queue_delay_s,
-            delay_clamped,
+            stamp_implausible,
             arrival,
         }))
     }
@@ -441,7 +445,7 @@ mod tests {
         // It sat in the queue for the 30 ms sleep (and not much more on a quiet machine).
         assert!(d.queue_delay_s >= 0.029, "{}", d.queue_delay_s);
         assert!(d.queue_delay_s < 5.0, "{}", d.queue_delay_s);
-        assert!(!d.delay_clamped);
+        assert!(!d.stamp_implausible);
         assert_eq!(rx.queued_bytes(), Some(0));
     }
 
