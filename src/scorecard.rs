@@ -43,8 +43,10 @@
 //!   from the kernel's arrival stamp) → SET_ATTITUDE_TARGET written, per setpoint sent.
 //!   Motive's own latency, the network, the time the datagram queued on the socket and the
 //!   companion's processing are all in it; `null` in `fast` mode.
-//! * `queue_delay_p99_us` — kernel arrival → read of the frame each tick acted on: a reader
-//!   that falls behind its stream shows here first; `null` in `fast` mode.
+//! * `queue_delay_p99_us` — per tick, the longest any NatNet datagram had waited in the
+//!   socket queue (kernel arrival → read) since the tick before: how far behind its stream
+//!   the reader was (the frame acted on is the newest and may be fresh even then); `null` in
+//!   `fast` mode.
 //! * `frames_rx`, `frames_dropped` — mocap frames given to the estimator; frames lost or
 //!   refused by it (non-finite, out of order, gated).
 //! * `setpoints_tx` — attitude + thrust setpoints sent to the autopilot.
@@ -206,7 +208,7 @@ pub struct FlightCounts {
     pub latency_us: Vec<f64>,
     /// Camera mid-exposure → setpoint written, ms, one per setpoint.
     pub mocap_age_ms: Vec<f64>,
-    /// Kernel arrival → read of each tick's frame, µs.
+    /// Per tick, the longest wait of a datagram in the socket queue since the last, µs.
     pub queue_delay_us: Vec<f64>,
     pub frames_rx: u64,
     pub frames_dropped: u64,

@@ -547,7 +547,7 @@ pub const CHANNELS: &[ChannelSpec] = &[
             (
                 "queue_delay_us",
                 Ty::Num,
-                "kernel arrival → read of this tick's NatNet frame, µs",
+                "longest wait of a NatNet datagram in the socket queue (kernel arrival → read) since the last tick, µs",
             ),
             (
                 "frame",

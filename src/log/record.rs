@@ -148,7 +148,8 @@ pub struct TickTiming {
     /// Camera mid-exposure of the newest vehicle frame → SET_ATTITUDE_TARGET written, ms
     /// (`None` if nothing was sent): the age of the data the command came from.
     pub mocap_age_ms: Option<f64>,
-    /// Kernel arrival → read of this tick's frame, µs (`None` on a tick without a frame).
+    /// The longest any NatNet datagram waited in the socket queue (kernel arrival → read)
+    /// since the last tick, µs (`None` on a tick without a frame).
     pub queue_delay_us: Option<f64>,
     /// Motive's frame number of the newest vehicle frame the estimator holds (the one
     /// `mocap_age_ms` is the age of).

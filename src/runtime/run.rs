@@ -127,7 +127,9 @@ pub struct RunReport {
     /// Camera mid-exposure of the newest vehicle frame → SET_ATTITUDE_TARGET written, ms,
     /// one per setpoint: the age of the data each command was computed from.
     pub mocap_age_ms: Vec<f64>,
-    /// Kernel arrival → read of the frame each tick acted on, µs (how long it queued).
+    /// The longest any NatNet datagram waited in the socket queue (kernel arrival → read)
+    /// since the tick before, µs, one per tick with a frame: how far behind its stream the
+    /// loop was.
     pub queue_delay_us: Vec<f64>,
     /// Wall-clock read time of every frame ticked on, s since the run started (the loop's
     /// jitter: [`super::timing::jitter`]).
@@ -188,7 +190,7 @@ pub struct MocapIngest {
     /// Frames between ticks (a stream faster than `runtime.control_rate_hz`): fed to the
     /// estimator, not ticked on.
     pub between_ticks: u64,
-    /// Frames that had queued for longer than one mocap period before they were read.
+    /// Reads that found a datagram which had queued for longer than one mocap period.
     pub queue_delay_over_period: u64,
     /// Most bytes found queued on the client's sockets before a read (`ss -m`'s `r`).
     pub queued_bytes_max: u64,
@@ -484,6 +486,8 @@ fn control_loop(
     }
     let mut last_tick = Instant::now();
     let mut queue_warned: Option<(Instant, u64)> = None;
+    // The longest wait in the queue of any datagram read since the last tick, s.
+    let mut backlog_s = 0.0f64;
 
     loop {
         if let Some(max) = opts.max_duration_s {
@@ -505,14 +509,22 @@ fn control_loop(
         if let Some(b) = drained.queued_bytes {
             report.mocap.queued_bytes_max = report.mocap.queued_bytes_max.max(b);
         }
+        // The reader's backlog: the longest any datagram waited before this read (the
+        // frame handed over is the newest and may have just arrived; the oldest says how
+        // far behind the stream the loop was).
+        backlog_s = backlog_s.max(drained.max_queue_delay_s);
+        if drained.max_queue_delay_s > stream_period_s {
+            report.mocap.queue_delay_over_period += 1;
+            warn_queue_delay(
+                drained.max_queue_delay_s,
+                stream_period_s,
+                report,
+                &mut queue_warned,
+                |m| log_event(Level::Warning, "mocap", m, clock.now()),
+            );
+        }
         if let Some(r) = &received {
             report.frames_rx += 1;
-            if r.queue_delay_s > stream_period_s {
-                report.mocap.queue_delay_over_period += 1;
-                warn_queue_delay(r, stream_period_s, report, &mut queue_warned, |m| {
-                    log_event(Level::Warning, "mocap", m, clock.now())
-                });
-            }
             if !pacer.admit(r.frame.frame_number) {
                 // A frame between ticks: the estimator takes it, the loop does not tick.
                 match vehicle_sample(natnet, r).0 {
@@ -581,7 +593,7 @@ fn control_loop(
                 report.mocap_arrival_implausible = stamps_off;
             }
             rx = Some(s.rx);
-            queue_delay_us = Some(r.queue_delay_s * 1e6);
+            queue_delay_us = Some(backlog_s.max(r.queue_delay_s) * 1e6);
             let (est, vis) = vehicle_sample(natnet, r);
             sample = est;
             vision_in = vis;
@@ -696,6 +708,7 @@ fn control_loop(
             policy: m.policy.as_ref().map(|p| p.outcome),
             policy_obs: m.policy.as_ref().and_then(|p| p.obs),
         };
+        backlog_s = 0.0;
         let mut out = companion.tick(now, &inputs);
         if let (Some(s), Some(r)) = (&sample, &received) {
             if companion.mocap_last() == Some(s.stamp) {
@@ -964,11 +977,11 @@ fn vehicle_sample(
     }
 }
 
-/// A frame that queued for longer than one mocap period: the first is a warning event at
-/// once, later ones at most one event a second (with the count since the last), so a
+/// Datagrams that queued for longer than one mocap period: the first such read is a warning
+/// event at once, later ones at most one event a second (with the count since the last), so a
 /// backlog is visible in the log without filling it.
 fn warn_queue_delay(
-    r: &Received,
+    waited_s: f64,
     period_s: f64,
     report: &RunReport,
     warned: &mut Option<(Instant, u64)>,
@@ -979,11 +992,10 @@ fn warn_queue_delay(
     if due {
         let since = warned.map_or(n, |(_, seen)| n - seen);
         event(format!(
-            "frame {} queued {:.1} ms before it was read (more than one {:.1} ms period; \
-             {since} such frame(s) since the last warning, {n} in all): the companion is \
+            "datagrams queued {:.1} ms before they were read (more than one {:.1} ms period; \
+             {since} such read(s) since the last warning, {n} in all): the companion is \
              falling behind the stream",
-            r.frame.frame_number,
-            r.queue_delay_s * 1e3,
+            waited_s * 1e3,
             period_s * 1e3
         ));
         *warned = Some((Instant::now(), n));

@@ -144,7 +144,7 @@ pub struct Received {
 }
 
 /// What one drain of the sockets found ([`NatNetClient::poll_newest`], [`NatNetClient::flush`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct DrainStats {
     /// Datagrams read, of every kind.
     pub datagrams: u32,
@@ -156,6 +156,9 @@ pub struct DrainStats {
     pub out_of_order: u32,
     /// Bytes queued on both sockets before the drain (kernel accounting, `ss -m`'s `r`).
     pub queued_bytes: Option<u64>,
+    /// The longest any datagram of the drain had waited in the queue (kernel arrival →
+    /// read), s: how far behind its stream the reader was.
+    pub max_queue_delay_s: f64,
 }
 
 impl DrainStats {
@@ -166,6 +169,7 @@ impl DrainStats {
         self.superseded += o.superseded;
         self.duplicates += o.duplicates;
         self.out_of_order += o.out_of_order;
+        self.max_queue_delay_s = self.max_queue_delay_s.max(o.max_queue_delay_s);
         self.queued_bytes = match (self.queued_bytes, o.queued_bytes) {
             (Some(a), Some(b)) => Some(a.max(b)),
             (a, b) => a.or(b),
@@ -477,6 +481,7 @@ impl NatNetClient {
         let mut best: Option<Candidate> = None;
         while let Some(dg) = self.read_one()? {
             st.datagrams += 1;
+            st.max_queue_delay_s = st.max_queue_delay_s.max(dg.queue_delay_s);
             match self.sort(&dg) {
                 Sorted::NewFrame => {
                     st.new_frames += 1;
