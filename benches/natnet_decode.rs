@@ -11,36 +11,17 @@ use std::hint::black_box;
 use std::path::PathBuf;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use osprey::io::natnet::frame::{LabeledMarker, MarkerExtras};
-use osprey::io::natnet::{FrameOfData, NatNetVersion, RigidBodyData, message};
+use osprey::io::natnet::{FrameOfData, NatNetVersion, message};
 
-fn one_body_41() -> Vec<u8> {
-    let mut f = FrameOfData {
-        frame_number: 162734,
-        ..Default::default()
-    };
-    f.rigid_bodies.push(RigidBodyData {
-        id: 1,
-        pos_m: [0.17, 1.45, -0.73],
-        quat_xyzw: [-0.05, 0.51, 0.04, -0.86],
-        mean_error_m: 0.0005,
-        params: 1,
-    });
-    let extras = MarkerExtras {
-        labeled: vec![LabeledMarker::default(); 4],
-        ..Default::default()
-    };
-    let mut out = Vec::new();
-    f.encode(&extras, NatNetVersion::V4_1, &mut out)
-        .expect("4.1 is supported");
-    out
-}
+#[path = "common/natnet_frame.rs"]
+mod natnet_frame;
+use natnet_frame::one_body_41;
 
 fn bench(c: &mut Criterion) {
     let dir = std::env::var_os("OSPREY_TESTDATA")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/testdata"));
-    let mut cases = vec![("emulated_4.1", one_body_41(), NatNetVersion::V4_1)];
+    let mut cases = vec![("emulated_4.1", one_body_41(162734), NatNetVersion::V4_1)];
     match std::fs::read(dir.join("natnet/mocapframe_packet_v3.bin")) {
         Ok(p) => cases.insert(0, ("real_3.0", p, NatNetVersion::V3_0)),
         Err(_) => eprintln!("SKIPPED: ../shared/testdata not found (real_3.0 case)"),

@@ -16,31 +16,12 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use osprey::config::{MocapConfig, MocapTransport};
-use osprey::io::natnet::frame::{LabeledMarker, MarkerExtras};
-use osprey::io::natnet::{ClientOptions, FrameOfData, NatNetClient, NatNetVersion, RigidBodyData};
+use osprey::io::natnet::{ClientOptions, NatNetClient};
 use osprey::time::MonotonicClock;
 
-fn frame(n: i32) -> Vec<u8> {
-    let mut f = FrameOfData {
-        frame_number: n,
-        ..Default::default()
-    };
-    f.rigid_bodies.push(RigidBodyData {
-        id: 1,
-        pos_m: [0.17, 1.45, -0.73],
-        quat_xyzw: [-0.05, 0.51, 0.04, -0.86],
-        mean_error_m: 0.0005,
-        params: 1,
-    });
-    let extras = MarkerExtras {
-        labeled: vec![LabeledMarker::default(); 4],
-        ..Default::default()
-    };
-    let mut out = Vec::new();
-    f.encode(&extras, NatNetVersion::V4_1, &mut out)
-        .expect("4.1 is supported");
-    out
-}
+#[path = "common/natnet_frame.rs"]
+mod natnet_frame;
+use natnet_frame::one_body_41 as frame;
 
 /// A unicast client whose server never answers (the version is given), and the socket
 /// that plays Motive's data sender.

@@ -141,24 +141,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
     ) {
         print!("{}", osprey::runtime::timing::jitter_report(&j));
     }
-    let m = &report.mocap;
-    println!(
-        "mocap: age at setpoint p50 {:.1} ms p99 {:.1} ms, queue delay p99 {:.0} µs ({} frames \
-         queued over a period); read {} datagrams: {} superseded, {} duplicates, {} out of \
-         order, {} between ticks, {} flushed at start, kernel drops {}",
-        osprey::scorecard::percentile(&report.mocap_age_ms, 50.0).unwrap_or(f64::NAN),
-        osprey::scorecard::percentile(&report.mocap_age_ms, 99.0).unwrap_or(f64::NAN),
-        osprey::scorecard::percentile(&report.queue_delay_us, 99.0).unwrap_or(f64::NAN),
-        m.queue_delay_over_period,
-        m.datagrams,
-        m.superseded,
-        m.duplicates,
-        m.out_of_order,
-        m.between_ticks,
-        m.flushed,
-        m.kernel_drops
-            .map_or_else(|| "not counted".to_string(), |d| d.to_string())
-    );
+    println!("{}", report.mocap_summary());
     for e in &report.errors {
         eprintln!("warning: {e}");
     }

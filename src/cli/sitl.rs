@@ -207,34 +207,6 @@ fn is_usage(e: &FastError) -> bool {
     )
 }
 
-/// The NatNet client's side of the flight, in a line: ages, queue, what it threw away.
-fn mocap_report(r: &osprey::runtime::run::RunReport) -> String {
-    let p = |v: &[f64], q: f64| osprey::scorecard::percentile(v, q).unwrap_or(f64::NAN);
-    let m = &r.mocap;
-    format!(
-        "mocap: age at setpoint p50 {:.1} ms p99 {:.1} ms max {:.1} ms; queue delay p99 {:.0} µs \
-         ({} frames queued over a period); {} datagrams read: {} superseded, {} duplicates, \
-         {} out of order, {} between ticks, {} flushed at start; kernel drops {}; \
-         setpoints withheld stale {}; vision sent {} (too old {})\n",
-        p(&r.mocap_age_ms, 50.0),
-        p(&r.mocap_age_ms, 99.0),
-        r.mocap_age_ms.iter().copied().fold(f64::NAN, f64::max),
-        p(&r.queue_delay_us, 99.0),
-        m.queue_delay_over_period,
-        m.datagrams,
-        m.superseded,
-        m.duplicates,
-        m.out_of_order,
-        m.between_ticks,
-        m.flushed,
-        m.kernel_drops
-            .map_or_else(|| "not counted".to_string(), |d| d.to_string()),
-        r.setpoints_withheld_stale,
-        r.vision.sent,
-        r.vision.too_old
-    )
-}
-
 /// The scorecards side by side: one row per key, one column per controller.
 fn table(cards: &[&Scorecard]) -> String {
     let rows: Vec<Vec<(&str, String)>> = cards.iter().map(|c| c.rows()).collect();
@@ -320,7 +292,8 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
             f.world_late_frames, f.world_frames
         ));
     }
-    timing.push_str(&mocap_report(&f.report));
+    timing.push_str(&f.report.mocap_summary());
+    timing.push('\n');
     if args.json {
         println!("{}", serde_json::to_string(&f.card)?);
         eprint!("{timing}");

@@ -1073,32 +1073,32 @@ task = "stow"
 
     #[test]
     fn given_an_operator_stop_while_flying_then_the_mission_lands() {
-        let f = MissionFile::parse(FILE, "t.toml").unwrap();
-        let mut m = Mission::new(f, &Config::default(), None);
-        m.step(at(0.0), &ctx(0.0));
-        let mut c = ctx(0.0);
-        c.engaged = true;
-        c.armed = true;
-        m.step(at(0.1), &c);
+        let (mut m, mut c) = engaged_at(&Config::default(), 0.0);
         c.stop_requested = true;
         let out = m.step(at(2.0), &c);
         assert_eq!(out.phase, Phase::Landing);
         assert_eq!(out.action, MissionAction::Land);
     }
 
+    /// A mission past its engage: armed in the companion's mode at `z`, at 0.1 s.
+    fn engaged_at(cfg: &Config, z: f64) -> (Mission, MissionContext) {
+        let f = MissionFile::parse(FILE, "t.toml").unwrap();
+        let mut m = Mission::new(f, cfg, None);
+        m.step(at(0.0), &ctx(0.0));
+        let mut c = ctx(z);
+        c.engaged = true;
+        c.armed = true;
+        m.step(at(0.1), &c);
+        (m, c)
+    }
+
     /// The flight of the duplicated stream: SIGTERM while the autopilot's LAND never
     /// completes. The mission waits `shutdown_disarm_wait_s`, then ends, saying why.
     #[test]
     fn given_an_operator_stop_when_the_vehicle_never_disarms_then_the_wait_is_bounded() {
-        let f = MissionFile::parse(FILE, "t.toml").unwrap();
         let cfg = Config::default();
         let wait = cfg.guards.shutdown_disarm_wait_s;
-        let mut m = Mission::new(f, &cfg, None);
-        m.step(at(0.0), &ctx(0.0));
-        let mut c = ctx(1.0);
-        c.engaged = true;
-        c.armed = true;
-        m.step(at(0.1), &c);
+        let (mut m, mut c) = engaged_at(&cfg, 1.0);
         c.stop_requested = true;
         assert_eq!(m.step(at(240.0), &c).action, MissionAction::Land);
         // Still armed and up: it keeps waiting until the bound…
@@ -1123,13 +1123,7 @@ task = "stow"
 
     #[test]
     fn given_an_operator_stop_when_the_autopilot_is_silent_then_the_mission_ends_at_once() {
-        let f = MissionFile::parse(FILE, "t.toml").unwrap();
-        let mut m = Mission::new(f, &Config::default(), None);
-        m.step(at(0.0), &ctx(0.0));
-        let mut c = ctx(1.0);
-        c.engaged = true;
-        c.armed = true;
-        m.step(at(0.1), &c);
+        let (mut m, mut c) = engaged_at(&Config::default(), 1.0);
         c.stop_requested = true;
         c.autopilot_silent = true;
         assert_eq!(m.step(at(5.0), &c).action, MissionAction::Land);
@@ -1142,13 +1136,7 @@ task = "stow"
 
     #[test]
     fn given_an_operator_stop_when_it_lands_and_disarms_then_the_outcome_says_so() {
-        let f = MissionFile::parse(FILE, "t.toml").unwrap();
-        let mut m = Mission::new(f, &Config::default(), None);
-        m.step(at(0.0), &ctx(0.0));
-        let mut c = ctx(1.0);
-        c.engaged = true;
-        c.armed = true;
-        m.step(at(0.1), &c);
+        let (mut m, mut c) = engaged_at(&Config::default(), 1.0);
         c.stop_requested = true;
         m.step(at(2.0), &c);
         c.armed = false;

@@ -267,6 +267,43 @@ fn percentile(v: &[f64], p: f64) -> Option<f64> {
 }
 
 impl RunReport {
+    /// The NatNet side of the run in a line, for the operator (`osprey fly`, `osprey sitl`):
+    /// the age of the data behind the setpoints, the reader's backlog, what was read and
+    /// thrown away, and the time guards' counts.
+    pub fn mocap_summary(&self) -> String {
+        let p = |v: &[f64], q: f64| percentile(v, q).unwrap_or(f64::NAN);
+        let m = &self.mocap;
+        format!(
+            "mocap: age at setpoint p50 {:.1} ms p99 {:.1} ms max {:.1} ms; queue delay p99 \
+             {:.0} µs ({} reads found a datagram older than a period); {} datagrams read: {} \
+             superseded, {} duplicates, {} out of order, {} between ticks, {} flushed at \
+             start; kernel drops {}; arrival stamps {}; setpoints withheld stale {}; loop \
+             stalls {}; vision sent {} (too old {})",
+            p(&self.mocap_age_ms, 50.0),
+            p(&self.mocap_age_ms, 99.0),
+            self.mocap_age_ms.iter().copied().fold(f64::NAN, f64::max),
+            p(&self.queue_delay_us, 99.0),
+            m.queue_delay_over_period,
+            m.datagrams,
+            m.superseded,
+            m.duplicates,
+            m.out_of_order,
+            m.between_ticks,
+            m.flushed,
+            m.kernel_drops
+                .map_or_else(|| "not counted".to_string(), |d| d.to_string()),
+            match m.arrival_source {
+                Some(ArrivalSource::Kernel) => "kernel",
+                Some(ArrivalSource::ReadTime) => "read time (no kernel stamps)",
+                None => "-",
+            },
+            self.setpoints_withheld_stale,
+            self.loop_stalls,
+            self.vision.sent,
+            self.vision.too_old
+        )
+    }
+
     pub fn latency_p(&self, p: f64) -> Option<f64> {
         percentile(&self.latency_us, p)
     }

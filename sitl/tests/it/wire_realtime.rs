@@ -129,6 +129,20 @@ impl Run {
             .count()
     }
 
+    /// What every clean stream must show, however fast and however often delivered: the
+    /// data behind the setpoints young, no stale event, nothing acted on out of order, and
+    /// the logged ages the world's own.
+    fn check_young_and_in_order(&self) {
+        let rep = &self.f.report;
+        let p99 = p(&rep.mocap_age_ms, 99.0);
+        assert!(p99 <= 20.0, "mocap age p99 {p99:.2} ms: {}", self.summary());
+        assert_eq!(self.stale_events(), 0, "{}", self.summary());
+        assert!(!self.has("mocap_stale"), "{:?}", rep.failsafes);
+        assert_eq!(rep.mocap.out_of_order, 0);
+        self.check_in_order();
+        self.check_ages_against_the_world();
+    }
+
     fn check_flew_and_landed(&self) {
         assert!(!self.f.card.crashed, "{:?}", self.f.card);
         assert_eq!(
@@ -237,13 +251,7 @@ fn given_a_240_hz_stream_delivered_twice_in_real_time_then_no_setpoint_comes_fro
     );
     let rep = &r.f.report;
     r.check_flew_and_landed();
-    let p99 = p(&rep.mocap_age_ms, 99.0);
-    assert!(p99 <= 20.0, "mocap age p99 {p99:.2} ms: {}", r.summary());
-    assert_eq!(r.stale_events(), 0, "{}", r.summary());
-    assert!(!r.has("mocap_stale"), "{:?}", rep.failsafes);
-    assert_eq!(rep.mocap.out_of_order, 0);
-    r.check_in_order();
-    r.check_ages_against_the_world();
+    r.check_young_and_in_order();
     // Every frame came twice: one copy read as the frame, the other counted as a duplicate
     // (the last one or two may still be in flight when the companion stops).
     let frames = rep.frames_rx + rep.mocap.superseded;
@@ -282,11 +290,7 @@ fn given_a_360_hz_stream_delivered_twice_in_real_time_then_the_loop_keeps_up() {
     );
     let rep = &r.f.report;
     r.check_flew_and_landed();
-    assert!(p(&rep.mocap_age_ms, 99.0) <= 20.0, "{}", r.summary());
-    assert_eq!(r.stale_events(), 0, "{}", r.summary());
-    assert_eq!(rep.mocap.out_of_order, 0);
-    r.check_in_order();
-    r.check_ages_against_the_world();
+    r.check_young_and_in_order();
     // Queue delay p99 under two periods of the stream (5.6 ms).
     assert!(
         p(&rep.queue_delay_us, 99.0) < 2e6 / 360.0,
