@@ -96,6 +96,15 @@ impl FlightAction {
         }
     }
 
+    /// What a guard whose only action is a latched LAND asks for.
+    pub fn land_if(latched: bool) -> FlightAction {
+        if latched {
+            FlightAction::Land
+        } else {
+            FlightAction::Continue
+        }
+    }
+
     /// The more severe of two actions.
     pub fn max(self, other: FlightAction) -> FlightAction {
         if other.rank() > self.rank() {

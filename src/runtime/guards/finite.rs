@@ -105,11 +105,7 @@ impl FiniteOutputGuard {
     }
 
     pub fn action(&self) -> FlightAction {
-        if self.land {
-            FlightAction::Land
-        } else {
-            FlightAction::Continue
-        }
+        FlightAction::land_if(self.land)
     }
 }
 

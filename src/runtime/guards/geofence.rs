@@ -54,11 +54,7 @@ impl GeofenceGuard {
     }
 
     pub fn action(&self) -> FlightAction {
-        if self.land {
-            FlightAction::Land
-        } else {
-            FlightAction::Continue
-        }
+        FlightAction::land_if(self.land)
     }
 }
 

@@ -62,11 +62,7 @@ impl HeartbeatGuard {
     }
 
     pub fn action(&self) -> FlightAction {
-        if self.land {
-            FlightAction::Land
-        } else {
-            FlightAction::Continue
-        }
+        FlightAction::land_if(self.land)
     }
 }
 

@@ -89,11 +89,7 @@ impl LoopStallGuard {
     }
 
     pub fn action(&self) -> FlightAction {
-        if self.land {
-            FlightAction::Land
-        } else {
-            FlightAction::Continue
-        }
+        FlightAction::land_if(self.land)
     }
 }
 

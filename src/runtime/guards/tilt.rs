@@ -58,11 +58,7 @@ impl TiltGuard {
     }
 
     pub fn action(&self) -> FlightAction {
-        if self.land {
-            FlightAction::Land
-        } else {
-            FlightAction::Continue
-        }
+        FlightAction::land_if(self.land)
     }
 }
 
