@@ -185,3 +185,81 @@ fn heartbeat_is_1_hz_and_silence_is_reported_as_lost() {
     // load) shortens or stretches the gap; the 1 Hz schedule itself is what is checked.
     assert!((0.75..1.25).contains(&gap), "heartbeat period {gap} s");
 }
+
+/// PX4 maps the companion's ODOMETRY stamps onto its own clock through TIMESYNC: it sends
+/// `tc1 = 0, ts1 = its time`, the companion answers `tc1 = its time` with `ts1` echoed, and
+/// PX4 applies the offset to every `time_usec`. So the reply and the vision stamps must be on
+/// one clock — the flight clock, on which the stamp is the camera's mid-exposure.
+#[test]
+fn timesync_answers_on_the_clock_of_the_vision_stamps() {
+    use mavlink::dialects::ardupilotmega::TIMESYNC_DATA;
+    use nalgebra::{UnitQuaternion, Vector3};
+    use osprey::io::mavlink::VisionPose;
+    use osprey::time::{SimClock, Stamp};
+    use std::sync::Arc;
+
+    let ap = UdpSocket::bind("127.0.0.1:0").unwrap();
+    ap.set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    let clock = SimClock::new();
+    clock.set(Stamp::from_secs_f64(12.345));
+    let mut o = LinkOptions::new(
+        Endpoint::UdpOut {
+            peer: ap.local_addr().unwrap(),
+        },
+        AutopilotProfile::Px4,
+    );
+    o.clock = Arc::new(clock.clone());
+    let link = Link::open(o).unwrap();
+    let mut buf = [0u8; 1024];
+    let (_, companion) = loop {
+        if let Ok(x) = ap.recv_from(&mut buf) {
+            break x;
+        }
+    };
+    ap.send_to(&heartbeat_frame(0), companion).unwrap();
+    let mut req = Vec::new();
+    mavlink::write_v2_msg(
+        &mut req,
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 1,
+        },
+        &MavMessage::TIMESYNC(TIMESYNC_DATA {
+            tc1: 0,
+            ts1: 987_654_321,
+            ..TIMESYNC_DATA::DEFAULT
+        }),
+    )
+    .unwrap();
+    ap.send_to(&req, companion).unwrap();
+    // A pose seen by the cameras 8 ms before "now" on the same clock.
+    let capture = Stamp::from_secs_f64(12.337);
+    link.send_vision(&VisionPose {
+        capture,
+        pos_w_m: Vector3::new(0.0, 0.0, 1.0),
+        q_w_flu: UnitQuaternion::identity(),
+        pos_var_m2: 1e-6,
+        att_var_rad2: 1e-4,
+        reset_counter: 0,
+        quality_pct: 100,
+    })
+    .unwrap();
+    let (mut tc1, mut odom_usec) = (None, None);
+    let until = Instant::now() + Duration::from_secs(3);
+    while (tc1.is_none() || odom_usec.is_none()) && Instant::now() < until {
+        let Ok(n) = ap.recv(&mut buf) else { continue };
+        let mut r = MavlinkReader::new(&buf[..n]);
+        while let Ok((_, m)) = r.read_message::<MavMessage>(MavlinkVersion::V2) {
+            match m {
+                MavMessage::TIMESYNC(t) if t.ts1 == 987_654_321 => tc1 = Some(t.tc1),
+                MavMessage::ODOMETRY(od) => odom_usec = Some(od.time_usec),
+                _ => {}
+            }
+        }
+    }
+    // The reply carries the flight clock in ns; the pose its capture on that clock in µs.
+    assert_eq!(tc1, Some(12_345_000_000), "TIMESYNC reply");
+    assert_eq!(odom_usec, Some(12_337_000), "ODOMETRY time_usec");
+}
