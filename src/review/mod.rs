@@ -681,9 +681,42 @@ fn figures(d: &FlightLogData) -> Vec<Fig> {
     ));
     figs.push(fig(
         "latency_hist",
-        "Latency: mocap frame receipt → SET_ATTITUDE_TARGET sent",
-        svg::histogram("mocap → setpoint latency", "µs", &lat, ORANGE),
+        "Latency: NatNet datagram read → SET_ATTITUDE_TARGET written",
+        svg::histogram("read → setpoint latency", "µs", &lat, ORANGE),
         "not recorded in this log (no setpoint was sent)",
+    ));
+    let ages = timing_samples(d);
+    figs.push(fig(
+        "mocap_age_t",
+        "Mocap age: camera mid-exposure → SET_ATTITUDE_TARGET written, and the reader's backlog",
+        svg::line_chart(&chart(
+            "age of the data behind each setpoint; longest socket-queue wait per tick",
+            "ms",
+            vec![
+                Series::new(
+                    "mocap age",
+                    RED,
+                    d.timing
+                        .iter()
+                        .filter_map(|t| t.msg.mocap_age_ms.map(|a| (t.msg.t_s, a)))
+                        .collect(),
+                ),
+                Series::new(
+                    "queue delay",
+                    GREY,
+                    d.timing
+                        .iter()
+                        .filter_map(|t| t.msg.queue_delay_us.map(|q| (t.msg.t_s, q * 1e-3)))
+                        .collect(),
+                ),
+            ],
+            &marks,
+        )),
+        if ages.mocap_age_ms.is_empty() {
+            "not recorded in this log (no setpoint was sent, or a log from before mocap ages)"
+        } else {
+            NOT_RECORDED
+        },
     ));
     figs.push(fig(
         "compute_t",
