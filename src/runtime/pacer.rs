@@ -11,7 +11,10 @@
 //! data one period old). A frame that was lost simply lets the next one in. A frame number
 //! that goes backwards (Motive restarted its count) is ticked on and restarts the count.
 //!
-//! Pure: frame numbers in, a yes/no out.
+//! Pure: frame numbers in, a yes/no out. [`Watchdog`] decides when the loop ticks without a
+//! frame.
+
+use std::time::{Duration, Instant};
 
 /// See the module docs.
 #[derive(Debug, Clone)]
@@ -56,6 +59,64 @@ impl TickPacer {
 pub fn tick_rate_hz(control_rate_hz: f64, stream_rate_hz: f64) -> f64 {
     let p = TickPacer::new(control_rate_hz, stream_rate_hz);
     stream_rate_hz / p.min_frames.ceil().max(1.0)
+}
+
+/// When the loop ticks without a frame: after a window (two control periods) of silence so
+/// that the guards see a gap in the stream.
+///
+/// The window counts silence the loop *heard*. A loop that was itself stalled past its window
+/// — its process starved, or its host paused, between two waits or inside one — was not
+/// listening: it listens one window more, once per tick, before the frame-less tick. So the
+/// mocap guards judge the age of the stream, whose frames may be one read away, and not the
+/// loop's own stall (`guards::stall` judges that). Once per tick, so a loop that stalls at
+/// every wait still ticks: at most a window and a stall later than a loop that does not.
+///
+/// Pure: instants in, a wait and a yes/no out.
+#[derive(Debug, Clone)]
+pub struct Watchdog {
+    window: Duration,
+    due: Instant,
+    relistened: bool,
+}
+
+impl Watchdog {
+    /// Armed at `now`: the first frame-less tick is one window away.
+    pub fn new(window: Duration, now: Instant) -> Self {
+        Self {
+            window,
+            due: now + window,
+            relistened: false,
+        }
+    }
+
+    /// The loop is about to wait for a frame at `now`: how long it may wait.
+    pub fn wait(&mut self, now: Instant) -> Duration {
+        self.relisten_if_stalled(now);
+        self.due.saturating_duration_since(now)
+    }
+
+    /// A wait ended at `now` without a frame to tick on.
+    pub fn heard_nothing(&mut self, now: Instant) {
+        self.relisten_if_stalled(now);
+    }
+
+    /// Whether the frame-less tick is due at `now`.
+    pub fn due(&self, now: Instant) -> bool {
+        now >= self.due
+    }
+
+    /// The loop ticked at `now` (on a frame or without one).
+    pub fn ticked(&mut self, now: Instant) {
+        self.due = now + self.window;
+        self.relistened = false;
+    }
+
+    fn relisten_if_stalled(&mut self, now: Instant) {
+        if !self.relistened && now.saturating_duration_since(self.due) > self.window {
+            self.due = now + self.window;
+            self.relistened = true;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -110,5 +171,48 @@ mod tests {
             ticked(120.0, 240.0, [5000, 5002, 3, 4, 5].into_iter()),
             vec![5000, 5002, 3, 5]
         );
+    }
+
+    #[test]
+    fn given_silence_heard_then_the_watchdog_ticks_after_its_window() {
+        let t0 = Instant::now();
+        let ms = Duration::from_millis;
+        let mut w = Watchdog::new(ms(17), t0);
+        assert_eq!(w.wait(t0), ms(17));
+        w.heard_nothing(t0 + ms(17));
+        assert!(!w.due(t0 + ms(16)) && w.due(t0 + ms(17)));
+        w.ticked(t0 + ms(17));
+        assert_eq!(w.wait(t0 + ms(20)), ms(14));
+    }
+
+    #[test]
+    fn given_a_stall_of_the_loop_then_it_listens_one_window_more_once_per_tick() {
+        let t0 = Instant::now();
+        let ms = Duration::from_millis;
+        let mut w = Watchdog::new(ms(17), t0);
+        // Stalled 1.7 s before it could wait: not silence it heard. It listens a window.
+        let woke = t0 + ms(1700);
+        assert_eq!(w.wait(woke), ms(17));
+        assert!(!w.due(woke));
+        // Stalled again inside that wait: no second reprieve before a tick.
+        let again = woke + ms(500);
+        w.heard_nothing(again);
+        assert!(w.due(again));
+        assert_eq!(w.wait(again), Duration::ZERO);
+        // After the tick, the next stall gets its window again.
+        w.ticked(again);
+        let later = again + ms(900);
+        w.heard_nothing(later);
+        assert!(!w.due(later) && w.due(later + ms(17)));
+    }
+
+    #[test]
+    fn given_a_wait_that_returned_late_but_within_a_window_then_it_is_silence() {
+        let t0 = Instant::now();
+        let ms = Duration::from_millis;
+        let mut w = Watchdog::new(ms(17), t0);
+        // Back 10 ms past the deadline (scheduling jitter): the tick is due, no reprieve.
+        w.heard_nothing(t0 + ms(27));
+        assert!(w.due(t0 + ms(27)));
     }
 }

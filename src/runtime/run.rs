@@ -53,7 +53,7 @@ use crate::runtime::guards::servo::ServoSample;
 use crate::runtime::mission::{
     ArmSense, Mission, MissionAction, MissionContext, MissionFile, Phase, StopOutcome,
 };
-use crate::runtime::pacer::TickPacer;
+use crate::runtime::pacer::{TickPacer, Watchdog};
 use crate::runtime::tick::{
     ArmInput, AutopilotInput, Companion, FlightCommand, MissionInput, TickInputs, failsafe_name,
 };
@@ -467,7 +467,7 @@ fn control_loop(
     let heartbeat_timeout_s = cfg.guards.heartbeat_timeout_ms * 1e-3;
     // The watchdog: without a frame to tick on for two control periods, tick anyway so the
     // guards see the gap.
-    let watchdog = control_period * 2;
+    let watchdog_window = control_period * 2;
     let mut pacer = TickPacer::new(cfg.runtime.control_rate_hz, cfg.mocap.expected_rate_hz);
     let mut vision = VisionForwarder::new(
         cfg.autopilot.vision_rate_hz,
@@ -522,6 +522,7 @@ fn control_loop(
         );
     }
     let mut last_tick = Instant::now();
+    let mut watchdog = Watchdog::new(watchdog_window, last_tick);
     let mut queue_warned: Option<(Instant, u64)> = None;
     // The longest wait in the queue of any datagram read since the last tick, s.
     let mut backlog_s = 0.0f64;
@@ -536,8 +537,11 @@ fn control_loop(
             }
         }
         // Everything queued is read; only the newest frame comes back (io::natnet::client).
-        let wait = (last_tick + watchdog).saturating_duration_since(Instant::now());
-        let received = natnet.poll_newest(wait)?;
+        // The watchdog counts silence the loop heard, not its own stalls (runtime::pacer).
+        let received = natnet.poll_newest(watchdog.wait(Instant::now()))?;
+        if received.is_none() {
+            watchdog.heard_nothing(Instant::now());
+        }
         let drained = natnet.last_drain();
         report.mocap.datagrams += u64::from(drained.datagrams);
         report.mocap.superseded += u64::from(drained.superseded);
@@ -579,10 +583,11 @@ fn control_loop(
                 }
                 continue;
             }
-        } else if last_tick.elapsed() < watchdog {
+        } else if !watchdog.due(Instant::now()) {
             continue;
         }
         last_tick = Instant::now();
+        watchdog.ticked(last_tick);
         // The latency starts when the datagram was read (before its decode).
         let wall_rx = received.as_ref().map_or_else(Instant::now, |r| r.rx_wall);
         if received.is_some() {

@@ -53,6 +53,7 @@ use super::frame::FrameOfData;
 use super::message::{self, MessageId};
 use super::model_def::ModelDefinitions;
 use super::pose::{FrameTiming, LatencyCheck, MocapSample, body_by_name, check_latency};
+use super::seen::SeenFrames;
 use super::server_info::ServerInfo;
 use super::socket::{ArrivalSource, Datagram, StampedSocket, wait_readable};
 use super::version::{Layout, NatNetVersion};
@@ -202,9 +203,9 @@ pub struct NatNetClient {
     /// The highest frame number seen (delivered or superseded): anything at or below it is
     /// a duplicate or out of order.
     last_seen: Option<i32>,
-    /// Bit k: frame `last_seen − k` was seen (the last 64), so that a late second copy is
-    /// told from a frame that was never seen.
-    seen_mask: u64,
+    /// The recent frame numbers seen, so that a late second copy is told from a frame that
+    /// was never seen.
+    seen: SeenFrames,
     /// The highest frame number delivered (decoded and handed over).
     last_delivered: Option<i32>,
     /// The last plausible system latency, s: what a frame straddling a step of the
@@ -274,7 +275,7 @@ impl NatNetClient {
             models: ModelDefinitions::default(),
             counters: PacketCounters::default(),
             last_seen: None,
-            seen_mask: 0,
+            seen: SeenFrames::default(),
             last_delivered: None,
             last_latency_s: None,
             last_keepalive: Instant::now(),
@@ -428,29 +429,23 @@ impl NatNetClient {
             if n64 <= prev && prev - n64 < RESTART_GAP {
                 // Seen already (a second copy, whichever socket it came on and however late)
                 // or never seen but older than one that was (reordered on the way).
-                let back = (prev - n64) as u32;
-                let bit = 1u64.checked_shl(back).unwrap_or(0);
-                if self.seen_mask & bit != 0 {
+                if self.seen.contains(n64) {
                     self.counters.frames_duplicate += 1;
                     return Sorted::Duplicate;
                 }
-                self.seen_mask |= bit;
+                self.seen.insert(n64);
                 self.counters.frames_out_of_order += 1;
                 return Sorted::OutOfOrder;
             }
             if n64 > prev + 1 && n64 - prev < RESTART_GAP * 100 {
                 self.counters.frames_dropped += (n64 - prev - 1) as u64;
             }
-            self.seen_mask = if n64 > prev {
-                u32::try_from(n64 - prev)
-                    .ok()
-                    .and_then(|d| self.seen_mask.checked_shl(d))
-                    .unwrap_or(0)
-            } else {
-                0
-            };
+            if n64 <= prev {
+                // Motive restarted its count.
+                self.seen.clear();
+            }
         }
-        self.seen_mask |= 1;
+        self.seen.insert(n64);
         self.last_seen = Some(n);
         Sorted::NewFrame
     }
@@ -592,7 +587,7 @@ impl NatNetClient {
             self.counters.count_error(&e);
             // Let the frames after it in (its number may be garbage).
             self.last_seen = self.last_delivered;
-            self.seen_mask = 0;
+            self.seen.clear();
             return None;
         }
         self.counters.frames += 1;

@@ -40,6 +40,7 @@ pub mod message;
 pub mod model_def;
 pub mod monitor;
 pub mod pose;
+pub mod seen;
 pub mod server_info;
 pub mod socket;
 pub mod version;
