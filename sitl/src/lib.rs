@@ -27,6 +27,7 @@ pub mod computed_torque;
 pub mod coupling;
 pub mod fast;
 pub mod fc;
+pub mod host;
 pub mod inner;
 pub mod motive;
 pub mod plant;

@@ -288,8 +288,9 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
             timing.push_str(&osprey::runtime::timing::jitter_report(&j));
         }
         timing.push_str(&format!(
-            "world: {} of {} frames published more than one period late\n",
-            f.world_late_frames, f.world_frames
+            "world: {} of {} frames published more than one period late; fell behind the \
+             wall clock {} times ({:.2} s dropped: host paused or overloaded)\n",
+            f.world_late_frames, f.world_frames, f.world_fell_behind, f.world_dropped_s
         ));
     }
     timing.push_str(&f.report.mocap_summary());

@@ -135,6 +135,7 @@ fn fly_and_stop(
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    let reap = KillOnPanic(i32::try_from(child.id()).unwrap());
     // Airborne: 0.8 m up (the preflight, engage and a 3 s climb).
     let until = Instant::now() + Duration::from_secs(30);
     while w.height_armed().0 < 0.8 {
@@ -165,6 +166,8 @@ fn fly_and_stop(
         }
         std::thread::sleep(Duration::from_millis(20));
     };
+    // Reaped: from here its pid is not ours to signal.
+    std::mem::forget(reap);
     let took = sent.elapsed().as_secs_f64();
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
@@ -174,6 +177,19 @@ fn fly_and_stop(
         .find(|p| p.extension().is_some_and(|x| x == "mcap"))
         .expect("a flight log");
     (status.code(), stderr, took, log)
+}
+
+/// A failed attempt leaves no `osprey fly` behind (it would fly on against a world that is
+/// gone until its own guards end it).
+struct KillOnPanic(i32);
+
+impl Drop for KillOnPanic {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            // SAFETY: signalling our own child process (reaped or not, the pid is ours).
+            unsafe { libc::kill(self.0, libc::SIGKILL) };
+        }
+    }
 }
 
 fn assert_log_complete(path: &Path) {
@@ -194,6 +210,15 @@ fn assert_log_complete(path: &Path) {
 
 #[test]
 fn given_sigterm_in_flight_when_it_lands_and_disarms_then_fly_exits_1_saying_so() {
+    // A real-time flight with timing bounds: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "given_sigterm_in_flight_when_it_lands_and_disarms_then_fly_exits_1_saying_so",
+        3,
+        given_sigterm_in_flight_when_it_lands_and_disarms_then_fly_exits_1_saying_so_once,
+    );
+}
+
+fn given_sigterm_in_flight_when_it_lands_and_disarms_then_fly_exits_1_saying_so_once() {
     let w = World::spawn();
     let (code, stderr, took, log) = fly_and_stop(&w, &w.config, "landed", || {});
     println!("{stderr}\nexit {code:?} {took:.1} s after SIGTERM");
@@ -210,6 +235,12 @@ fn given_sigterm_in_flight_when_it_lands_and_disarms_then_fly_exits_1_saying_so(
 
 #[test]
 fn given_sigterm_when_the_vehicle_is_still_armed_after_the_bound_then_fly_gives_up_and_says_why() {
+    // A real-time flight with timing bounds: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused("given_sigterm_when_the_vehicle_is_still_armed_after_the_bound_then_fly_gives_up_and_says_why", 3, given_sigterm_when_the_vehicle_is_still_armed_after_the_bound_then_fly_gives_up_and_says_why_once);
+}
+
+fn given_sigterm_when_the_vehicle_is_still_armed_after_the_bound_then_fly_gives_up_and_says_why_once()
+ {
     let w = World::spawn();
     let mut cfg = w.config.clone();
     cfg.guards.shutdown_disarm_wait_s = 1.0;
@@ -228,6 +259,15 @@ fn given_sigterm_when_the_vehicle_is_still_armed_after_the_bound_then_fly_gives_
 
 #[test]
 fn given_sigterm_when_the_autopilot_is_silent_then_fly_does_not_wait_for_a_disarm() {
+    // A real-time flight with timing bounds: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "given_sigterm_when_the_autopilot_is_silent_then_fly_does_not_wait_for_a_disarm",
+        3,
+        given_sigterm_when_the_autopilot_is_silent_then_fly_does_not_wait_for_a_disarm_once,
+    );
+}
+
+fn given_sigterm_when_the_autopilot_is_silent_then_fly_does_not_wait_for_a_disarm_once() {
     let w = World::spawn();
     let (code, stderr, took, log) = fly_and_stop(&w, &w.config, "silent", || {
         w.ask.send(Ask::SilenceLink).unwrap();

@@ -56,7 +56,9 @@ fn listen_against_emulator(transport: Transport, port: u16) {
         ],
         ..MotiveConfig::default()
     };
+    let host = osprey_sitl::host::monitor();
     let server = MotiveServer::bind(cfg.clone(), source).unwrap().spawn();
+    let listen_start = std::time::Instant::now();
     let (t, group) = match transport {
         Transport::Multicast { group, .. } => ("multicast", group),
         Transport::Unicast => ("unicast", Ipv4Addr::new(239, 255, 42, 99)),
@@ -80,6 +82,7 @@ fn listen_against_emulator(transport: Transport, port: u16) {
         "--frames",
         "240",
     ]);
+    let paused_s = host.paused_s(listen_start, std::time::Instant::now());
     let stats = server.stop().unwrap();
     assert_eq!(
         o.status.code(),
@@ -118,7 +121,13 @@ fn listen_against_emulator(transport: Transport, port: u16) {
             "{t}: body {} rate {rate:.3} Hz, receive rate {rx:.3} Hz",
             b["name"]
         );
-        assert!((rx - 120.0).abs() < 6.0, "receive rate {rx} Hz");
+        // 240 frames in 2 s, or in 2 s and what a host pause added (the emulated Motive
+        // stopped with it and sent the pause's frames at once after).
+        let slowest = 240.0 / (2.0 + paused_s);
+        assert!(
+            rx < 126.0 && rx > slowest - 6.0,
+            "receive rate {rx} Hz (host paused {paused_s:.2} s)"
+        );
         assert_eq!(b["valid_frames"], 240);
     }
     let mean = summary["system_latency_ms"]["mean_ms"].as_f64().unwrap();
@@ -313,7 +322,9 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
         }],
         ..MotiveConfig::default()
     };
+    let host = osprey_sitl::host::monitor();
     let server = MotiveServer::bind(cfg.clone(), source).unwrap().spawn();
+    let listen_start = std::time::Instant::now();
     let o = osprey(&[
         "mocap",
         "listen",
@@ -330,6 +341,13 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
         &secs.to_string(),
     ]);
     let stats = server.stop().unwrap();
+    // A host pause stops the emulated Motive and the listener together: what it took from
+    // the stream's nominal count is allowed, measured (steal time), and no more.
+    let listen_end = std::time::Instant::now();
+    let paused_s = host.paused_s(listen_start, listen_end);
+    // The emulated Motive sends a pause's frames at once after it, even when the pause began
+    // before the listener did: the burst is the whole pause's.
+    let burst_s = host.pauses_s(listen_start, listen_end);
     assert_eq!(
         o.status.code(),
         Some(0),
@@ -350,7 +368,7 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
     println!(
         "{secs} s at {rate} Hz, every frame twice: {} frames read ({} sent), rate read {:.2} Hz, \
          {} duplicates, {} out of order, queue delay p50 {:.0} µs p99 {:.0} µs max {:.0} µs, \
-         queue max {} B, age at read p99 {:.2} ms, kernel drops {}",
+         queue max {} B, age at read p99 {:.2} ms, kernel drops {}; host paused {paused_s:.2} s",
         frames.len(),
         stats.frames,
         q["rate_read_hz"].as_f64().unwrap(),
@@ -371,24 +389,41 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
     assert_eq!(c["frames_dropped"], 0);
     assert_eq!(s["kernel_drops"], 0);
     let read = q["rate_read_hz"].as_f64().unwrap();
+    let running = 1.0 - paused_s / secs;
     assert!(
-        (read - rate).abs() < 0.01 * rate,
-        "read {read:.2} Hz of {rate} Hz"
+        read < 1.01 * rate && read > 0.99 * rate * running,
+        "read {read:.2} Hz of {rate} Hz (host paused {paused_s:.2} s)"
     );
     assert!(
-        frames.len() as f64 >= 0.95 * secs * rate,
-        "{} frames",
+        frames.len() as f64 >= 0.95 * secs * rate * running,
+        "{} frames (host paused {paused_s:.2} s)",
         frames.len()
     );
-    // Each frame came twice: the second copy is a duplicate (the last may be unread).
+    // Each frame came twice: the second copy is a duplicate (the last may be unread; the
+    // unicast copies begin when the listener's connect is answered, which a pause delays).
     let dup = c["frames_duplicate"].as_u64().unwrap();
     let n = frames.len() as u64;
     assert!(
-        dup + 2 >= n && dup <= n + 1,
-        "{dup} duplicates of {n} frames"
+        dup + 2 + (paused_s * rate).ceil() as u64 >= n && dup <= n + 1,
+        "{dup} duplicates of {n} frames (host paused {paused_s:.2} s)"
     );
     assert_eq!(c["frames_out_of_order"], 0);
-    // The queue stays under two periods of data.
-    let p99_us = q["queue_delay_p99_us"].as_f64().unwrap();
-    assert!(p99_us < 2e6 / rate, "queue delay p99 {p99_us:.0} µs");
+    // The queue stays under two periods of data. A host pause of P s leaves P × rate frames
+    // to be sent at once after it and read as a burst: the slowest ⌈rate × (P + 0.5 s)⌉
+    // frames are left out of the percentile, and only then.
+    let mut delays: Vec<f64> = out
+        .iter()
+        .filter(|v| v["type"] == "frame")
+        .filter_map(|v| v["queue_delay_us"].as_f64())
+        .collect();
+    delays.sort_by(f64::total_cmp);
+    if burst_s > 0.0 {
+        let burst = (rate * (burst_s + 0.5)).ceil() as usize;
+        delays.truncate(delays.len().saturating_sub(burst));
+    }
+    let p99_us = osprey::scorecard::percentile(&delays, 99.0).unwrap_or(f64::INFINITY);
+    assert!(
+        p99_us < 2e6 / rate,
+        "queue delay p99 {p99_us:.0} µs (host pauses {burst_s:.2} s)"
+    );
 }

@@ -138,6 +138,15 @@ fn commands_are_retried_a_bounded_number_of_times_then_fail_clearly() {
 
 #[test]
 fn heartbeat_is_1_hz_and_silence_is_reported_as_lost() {
+    // Timing against the wall clock: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "heartbeat_is_1_hz_and_silence_is_reported_as_lost",
+        3,
+        heartbeat_is_1_hz_and_silence_is_reported_as_lost_once,
+    );
+}
+
+fn heartbeat_is_1_hz_and_silence_is_reported_as_lost_once() {
     let ap = UdpSocket::bind("127.0.0.1:0").unwrap();
     ap.set_read_timeout(Some(Duration::from_millis(20)))
         .unwrap();

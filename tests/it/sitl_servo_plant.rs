@@ -183,6 +183,15 @@ fn trajectory(t: f64) -> [f64; 2] {
 
 #[test]
 fn in_zero_g_the_arm_follows_the_driver_and_the_body_pitches_against_it() {
+    // Timing against the wall clock: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "in_zero_g_the_arm_follows_the_driver_and_the_body_pitches_against_it",
+        3,
+        in_zero_g_the_arm_follows_the_driver_and_the_body_pitches_against_it_once,
+    );
+}
+
+fn in_zero_g_the_arm_follows_the_driver_and_the_body_pitches_against_it_once() {
     // Free space is a vacuum too: frame drag would be an external force on the body.
     let mut params = VehicleParams::default();
     params.aero.linear_drag_b_n_s_m = [0.0; 3];

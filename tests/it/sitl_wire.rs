@@ -73,6 +73,15 @@ fn osprey_sitl_flies_the_paper_lemniscate_in_wire_mode_within_the_control_thresh
 
 #[test]
 fn a_wire_sitl_killed_mid_flight_leaves_a_log_that_reads_back_to_within_a_second() {
+    // "Within a second" of the time it ran: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "a_wire_sitl_killed_mid_flight_leaves_a_log_that_reads_back_to_within_a_second",
+        3,
+        a_wire_sitl_killed_mid_flight_leaves_a_log_that_reads_back_to_within_a_second_once,
+    );
+}
+
+fn a_wire_sitl_killed_mid_flight_leaves_a_log_that_reads_back_to_within_a_second_once() {
     let d = dir("kill");
     let mut child = Command::new(env!("CARGO_BIN_EXE_osprey"))
         .args([

@@ -123,6 +123,10 @@ pub struct TruthRow {
     pub crashed: bool,
     /// The frame went out (not withheld by the scenario's loss or a fault).
     pub frame_sent: bool,
+    /// Realtime: how late the world published it against the wall clock, s.
+    pub late_s: f64,
+    /// Its NatNet frame number.
+    pub frame: u64,
 }
 
 /// A finished wire flight.
@@ -141,6 +145,10 @@ pub struct WireFlight {
     pub world_late_frames: u64,
     /// Realtime: the latest a frame went out against its due time, s.
     pub world_late_max_s: f64,
+    /// Realtime: times the world fell behind the wall clock (host paused or overloaded) and
+    /// dropped the time, and the time dropped, s ([`crate::world::FALL_BEHIND_S`]).
+    pub world_fell_behind: u64,
+    pub world_dropped_s: f64,
     /// The plant's touchdowns (a landing that settles with a hop counts two).
     pub touchdowns: u64,
     /// The hardest of them (speed and tilt just before the impact): the landing.
@@ -378,6 +386,8 @@ pub fn run(
                 total_mass_kg: tr.total_mass_kg,
                 crashed: tr.crashed,
                 frame_sent: frame.sent,
+                late_s: frame.late_s,
+                frame: frame.number,
             });
             if tr.crashed {
                 stop.store(true, Ordering::Release);
@@ -459,6 +469,8 @@ pub fn run(
         world_timeouts: stats.timeouts,
         world_late_frames: stats.late_frames,
         world_late_max_s: stats.late_max_s,
+        world_fell_behind: stats.fell_behind,
+        world_dropped_s: stats.dropped_s,
         world_frames: stats.frames,
         frames_sent,
         autopilot_failsafes,

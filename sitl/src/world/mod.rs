@@ -253,6 +253,9 @@ pub struct Frame {
     pub exposure_t_s: f64,
     /// Whether a datagram went out (not lost by the scenario's `drop_prob`).
     pub sent: bool,
+    /// Realtime: how late it went out against its wall-clock due time, s (0 on time, and
+    /// always 0 in lockstep). While the world is late its clock lags the wall.
+    pub late_s: f64,
 }
 
 /// [`SimWorld::wait_for_answer`]'s outcome.
@@ -261,6 +264,14 @@ pub enum Answer {
     Setpoint,
     TimedOut,
 }
+
+/// Realtime: a publication later than this against its wall-clock due time re-anchors the
+/// world's clock instead of catching up, s. Shorter lateness (a descheduled thread, tens of
+/// milliseconds) is caught up frame by frame; a host pause (a virtual machine whose vCPUs
+/// its hypervisor stopped for a second or more) or a host that cannot keep up makes the
+/// simulation fall behind the wall, as a simulator's real-time factor falls below one, and
+/// the time is counted ([`WorldStats::dropped_s`]).
+pub const FALL_BEHIND_S: f64 = 0.1;
 
 /// Counters.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -274,6 +285,11 @@ pub struct WorldStats {
     pub late_frames: u64,
     /// Realtime: the worst lateness of a publication against its wall-clock due time, s.
     pub late_max_s: f64,
+    /// Realtime: times the world fell more than [`FALL_BEHIND_S`] behind the wall clock
+    /// (the host paused it, or could not keep up) and dropped that time.
+    pub fell_behind: u64,
+    /// Realtime: the wall time so dropped, s (the simulation ran that much behind the wall).
+    pub dropped_s: f64,
     /// Wall time spent in `wait_for_answer`, s.
     pub wait_wall_s: f64,
 }
@@ -552,6 +568,7 @@ impl SimWorld {
             now = target;
         }
 
+        let mut late_s = 0.0;
         if self.pacing == Pacing::Realtime {
             let start = *self.wall_start.get_or_insert_with(Instant::now);
             let due = start + Duration::from_secs_f64(t_pub);
@@ -560,9 +577,20 @@ impl SimWorld {
                 std::thread::sleep(due - now_wall);
             } else {
                 let late = now_wall.duration_since(due).as_secs_f64();
+                late_s = late;
                 self.stats.late_max_s = self.stats.late_max_s.max(late);
                 if late > 1.0 / self.rate_hz {
                     self.stats.late_frames += 1;
+                }
+                if late > FALL_BEHIND_S {
+                    // Racing to catch up would fly the vehicle through that time with the
+                    // companion given no chance to answer (its autopilot would see a
+                    // setpoint gap the companion never left). Drop the time instead.
+                    if let Some(s) = self.wall_start.as_mut() {
+                        *s += Duration::from_secs_f64(late);
+                    }
+                    self.stats.fell_behind += 1;
+                    self.stats.dropped_s += late;
                 }
             }
         }
@@ -593,6 +621,7 @@ impl SimWorld {
             t_s: t_pub,
             exposure_t_s: k as f64 / self.rate_hz,
             sent,
+            late_s,
         })
     }
 

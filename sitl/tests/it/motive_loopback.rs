@@ -498,6 +498,12 @@ fn channel_source_feeds_the_latest_pose() {
 /// none as out of order, and the reader keeps up (the queue delay stays under two periods).
 #[test]
 fn given_a_360_hz_stream_delivered_twice_then_every_frame_is_read_once_and_each_copy_counted() {
+    // Timing against the wall clock: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused("given_a_360_hz_stream_delivered_twice_then_every_frame_is_read_once_and_each_copy_counted", 3, given_a_360_hz_stream_delivered_twice_then_every_frame_is_read_once_and_each_copy_counted_once);
+}
+
+fn given_a_360_hz_stream_delivered_twice_then_every_frame_is_read_once_and_each_copy_counted_once()
+{
     let scfg = MotiveConfig {
         rate_hz: 360.0,
         also_unicast: true,
@@ -597,4 +603,47 @@ fn given_a_second_of_queued_frames_when_drained_then_only_the_newest_is_handed_o
     assert_eq!(r.frame.frame_number, 242);
     assert!(client.drain().unwrap().is_none());
     assert_eq!(client.queued_bytes(), Some(0));
+}
+
+/// A reader stalled for 2.5 s of a 240 Hz stream delivered twice (multicast, and unicast to
+/// the connected client): 600 frames queue on each socket. Read in order afterwards — one
+/// socket's queue, then the other's — each of the 600 second copies is a duplicate, 600 frames
+/// back from the newest; none is taken for a frame that arrived out of order.
+#[test]
+fn given_a_stall_with_every_frame_queued_twice_then_each_second_copy_is_a_duplicate() {
+    let scfg = MotiveConfig {
+        rate_hz: 240.0,
+        also_unicast: true,
+        ..server_cfg(48230, multicast(23))
+    };
+    let mut server = MotiveServer::bind(scfg.clone(), source).unwrap();
+    let (stop_tx, stop_rx) = mpsc::channel::<()>();
+    let answering = std::thread::spawn(move || {
+        let until = Instant::now() + Duration::from_secs(3);
+        while stop_rx.try_recv().is_err() && Instant::now() < until {
+            server.serve_commands(Duration::from_millis(5)).unwrap();
+        }
+        server
+    });
+    let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
+    stop_tx.send(()).unwrap();
+    let mut server = answering.join().unwrap();
+    for _ in 0..600 {
+        assert!(server.send_next_frame().unwrap());
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    let before = client.counters().clone();
+    let mut got = Vec::new();
+    while let Some(r) = client.recv_frame(Duration::from_millis(100)).unwrap() {
+        got.push(r.frame.frame_number);
+    }
+    let c = client.counters();
+    assert_eq!(
+        got,
+        (0..600).collect::<Vec<_>>(),
+        "every frame once, in order"
+    );
+    assert_eq!(c.frames_duplicate - before.frames_duplicate, 600, "{c:?}");
+    assert_eq!(c.frames_out_of_order, before.frames_out_of_order, "{c:?}");
+    assert_eq!(c.frames_dropped, 0);
 }

@@ -144,8 +144,8 @@ impl Run {
                 );
             }
         }
-        // Every tick in the log, and a tick for every frame sent (loopback loses none; the
-        // last one or two may be in flight when the companion ends).
+        // Every tick in the log, and every frame sent read (loopback loses none; the last one
+        // or two may be in flight when the companion ends).
         let r = &self.f.report;
         let logged = self.log.count("/timing");
         assert!(self.log.is_complete(), "{}", self.log.describe());
@@ -160,14 +160,21 @@ impl Run {
             .iter()
             .filter(|t| t.frame_sent && t.t_s <= last_tick + 1e-9)
             .count() as u64;
+        // Read, that is: acted on, or superseded by a newer one in the same drain (in real
+        // time a world that ran late publishes its overdue frames at once).
+        let read = r.frames_rx + r.mocap.superseded;
         assert!(
-            r.frames_rx + 1 >= sent && r.frames_rx <= self.f.frames_sent,
-            "{} frames received of {} sent ({} dropped, {} lockstep timeouts, {} world frames)",
+            read + 1 >= sent && r.frames_rx <= self.f.frames_sent,
+            "{} frames received of {} sent ({} dropped, {} lockstep timeouts, {} world frames, \
+             {} world late, fell behind {}); {:?}",
             r.frames_rx,
             sent,
             r.frames_dropped,
             self.f.world_timeouts,
             self.f.world_frames,
+            self.f.world_late_frames,
+            self.f.world_fell_behind,
+            r.mocap,
         );
         // Every frame received was ticked on (or fed to the estimator between ticks), but
         // the one the run ended on.

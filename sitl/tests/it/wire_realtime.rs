@@ -94,20 +94,58 @@ impl Run {
     }
 
     /// The logged ages agree with the world's own clock: frame k was exposed at k / rate
-    /// (simulated time), and the tick that sent the setpoint ran at its `t_s`; the two ages
-    /// differ by at most the clock's quantum (one stream period) and a millisecond.
+    /// (simulated time), and the tick that sent the setpoint ran at its `t_s`; the logged age
+    /// is never younger than the world's by more than the clock's quantum (one stream period)
+    /// and a millisecond, nor older by more than that and the tick's own logged delays. Where the
+    /// world itself published late (a host pause, or CPU taken by other tests) its clock
+    /// lagged the wall while the kernel's stamps did not, so those ticks are left out — and
+    /// they must be few.
     fn check_ages_against_the_world(&self) {
         let period_ms = 1e3 / self.rate_hz;
-        let mut n = 0;
-        for (t_s, age_ms, frame) in self.setpoint_ages() {
+        let late: std::collections::HashMap<i64, f64> = self
+            .f
+            .truth
+            .iter()
+            .map(|t| (t.frame as i64, t.late_s))
+            .collect();
+        let (mut checked, mut skipped) = (0, 0);
+        for t in &self.log.timing {
+            let m = &t.msg;
+            let (Some(age_ms), Some(frame)) = (m.mocap_age_ms, m.frame) else {
+                continue;
+            };
+            let t_s = m.t_s;
             let truth_ms = (t_s - f64::from(frame) / self.rate_hz) * 1e3;
+            // The companion's own delays on this tick — its datagram's wait in the queue and
+            // read → written — are in the logged age and not in the world's clock (set at
+            // publication); both are logged with the tick. Never younger than the world says.
+            let own_ms =
+                (m.queue_delay_us.unwrap_or(0.0) + m.mocap_to_setpoint_us.unwrap_or(0.0)) * 1e-3;
+            // Every frame published from this one up to the tick, on time?
+            let upto = f64::from(frame) + truth_ms / period_ms + 1.0;
+            let world_late = (i64::from(frame)..=upto.ceil() as i64)
+                .any(|k| late.get(&k).is_some_and(|l| *l > 1e-3));
+            if world_late {
+                skipped += 1;
+                continue;
+            }
+            let d = age_ms - truth_ms;
             assert!(
-                (age_ms - truth_ms).abs() <= period_ms + 1.0,
-                "tick at {t_s:.4} s: logged age {age_ms:.2} ms, world says {truth_ms:.2} ms"
+                d >= -(period_ms + 1.0) && d <= own_ms + period_ms + 1.0,
+                "tick at {t_s:.4} s: logged age {age_ms:.2} ms, world says {truth_ms:.2} ms \
+                 (the tick's queue delay + read → written: {own_ms:.2} ms)"
             );
-            n += 1;
+            checked += 1;
         }
-        assert!(n > 100, "{n} setpoints with an age");
+        assert!(
+            checked > 100,
+            "{checked} setpoints checked, {skipped} skipped"
+        );
+        assert!(
+            skipped * 10 <= checked,
+            "{skipped} setpoints skipped (world late) of {}",
+            checked + skipped
+        );
     }
 
     /// Frames are acted on in order: the frame behind each tick never goes back.
@@ -165,7 +203,8 @@ impl Run {
             "mocap age p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms; queue delay p99 {:.0} µs; \
              {} frames read, {} duplicates, {} superseded, {} out of order, {} between ticks, \
              {} flushed at start; {} ticks, {} setpoints ({} withheld stale), {} loop stalls; \
-             {} of {} world frames late (worst {:.1} ms)",
+             {} of {} world frames late (worst {:.1} ms), world fell behind {} times \
+             ({:.2} s dropped)",
             p(&r.mocap_age_ms, 50.0),
             p(&r.mocap_age_ms, 99.0),
             r.mocap_age_ms.iter().copied().fold(0.0, f64::max),
@@ -183,6 +222,8 @@ impl Run {
             self.f.world_late_frames,
             self.f.world_frames,
             self.f.world_late_max_s * 1e3,
+            self.f.world_fell_behind,
+            self.f.world_dropped_s,
         )
     }
 
@@ -320,9 +361,11 @@ fn given_5_s_of_frames_queued_before_the_loop_starts_then_the_first_tick_acts_on
     );
     let rep = &r.f.report;
     r.check_flew_and_landed();
-    // 5 s at 120 Hz queued (the connect-to-hold interval adds a few).
+    // 5 s at 120 Hz queued (the connect-to-hold interval adds a few), less what the world
+    // dropped if the host paused it meanwhile (counted by the world, not assumed).
+    let dropped = (r.f.world_dropped_s * r.rate_hz).ceil() as u64;
     assert!(
-        rep.mocap.flushed >= 590,
+        rep.mocap.flushed + dropped >= 590,
         "{} flushed: {}",
         rep.mocap.flushed,
         r.summary()

@@ -390,6 +390,37 @@ fn realtime_pacing_follows_the_wall_clock() {
     assert_eq!(world.motive_stats().frames, 36);
 }
 
+/// A world that could not run for 400 ms (its thread descheduled, its host paused) drops that
+/// time instead of racing through the overdue frames: simulated time goes on one period per
+/// frame, the frames after it keep the wall-clock pace again (no burst: the autopilot would
+/// fly 400 ms with no chance for the companion to answer), and the drop is counted.
+#[test]
+fn given_a_realtime_world_that_fell_behind_then_it_drops_the_time_and_paces_on() {
+    let scenario = Scenario::from_toml_str("world-hover", SCENARIO).unwrap();
+    let mut cfg = WorldConfig::new(scenario);
+    cfg.pacing = Pacing::Realtime;
+    let mut world = SimWorld::spawn(cfg).unwrap();
+    for _ in 0..6 {
+        world.step_mocap_period().unwrap();
+    }
+    assert_eq!(world.stats().fell_behind, 0);
+    std::thread::sleep(Duration::from_millis(400));
+    let f = world.step_mocap_period().unwrap();
+    assert!(f.late_s >= 0.39, "late {} s", f.late_s);
+    assert!((f.t_s - (6.0 / 120.0 + 0.008)).abs() < 1e-12, "{}", f.t_s);
+    let s = world.stats().clone();
+    assert_eq!(s.fell_behind, 1);
+    assert!(s.dropped_s >= 0.39 && s.dropped_s < 1.0, "{s:?}");
+    // Twelve more frames: paced by the wall again, not published at once.
+    let wall = Instant::now();
+    for k in 7..19 {
+        let f = world.step_mocap_period().unwrap();
+        assert!((f.t_s - (k as f64 / 120.0 + 0.008)).abs() < 1e-12);
+    }
+    let took = wall.elapsed().as_secs_f64();
+    assert!(took >= 11.0 / 120.0, "12 frames in {took:.3} s: a burst");
+}
+
 #[test]
 fn scenario_payload_events_change_the_true_mass_at_their_times() {
     let text = format!(
