@@ -401,11 +401,14 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
     );
     // Each frame came twice: the second copy is a duplicate (the last may be unread; the
     // unicast copies begin when the listener's connect is answered, which a pause delays).
+    // A copy is of a frame the client saw: the frames printed, and those that reached its
+    // command socket while it connected (counted superseded: before the first line).
     let dup = c["frames_duplicate"].as_u64().unwrap();
     let n = frames.len() as u64;
+    let taken = n + c["frames_superseded"].as_u64().unwrap();
     assert!(
-        dup + 2 + (paused_s * rate).ceil() as u64 >= n && dup <= n + 1,
-        "{dup} duplicates of {n} frames (host paused {paused_s:.2} s)"
+        dup + 2 + (paused_s * rate).ceil() as u64 >= n && dup <= taken + 1,
+        "{dup} duplicates of {n} frames printed, {taken} seen (host paused {paused_s:.2} s)"
     );
     assert_eq!(c["frames_out_of_order"], 0);
     // The queue stays under two periods of data. A host pause of P s leaves P × rate frames
@@ -422,6 +425,12 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
         delays.truncate(delays.len().saturating_sub(burst));
     }
     let p99_us = osprey::scorecard::percentile(&delays, 99.0).unwrap_or(f64::INFINITY);
+    println!(
+        "queue delay p99 {p99_us:.0} µs over {} frames (the slowest {} after host pauses of \
+         {burst_s:.2} s left out)",
+        delays.len(),
+        frames.len() - delays.len()
+    );
     assert!(
         p99_us < 2e6 / rate,
         "queue delay p99 {p99_us:.0} µs (host pauses {burst_s:.2} s)"
