@@ -75,6 +75,9 @@ impl PauseMonitor {
     fn watch(&self) {
         let mut last = Instant::now();
         let mut steal_then = (last, steal_s().unwrap_or(0.0));
+        // The end of the last pause that showed as one by itself (not as its aftermath), so
+        // that an aftermath never extends another aftermath.
+        let mut last_pause_end: Option<Instant> = None;
         loop {
             std::thread::sleep(Duration::from_millis(1));
             let now = Instant::now();
@@ -82,15 +85,15 @@ impl PauseMonitor {
             if gap > GAP {
                 let steal_now = steal_s().unwrap_or(steal_then.1);
                 let stolen = steal_now - steal_then.1;
+                let paused = stolen >= 0.5 * gap.as_secs_f64() || gap >= STOPPED;
                 // The host's return is ragged: stalls without steal follow a pause for a
                 // few hundred milliseconds (seen: 100 ms, 70 ms), and belong to it.
-                let aftermath = self
-                    .pauses
-                    .lock()
-                    .ok()
-                    .and_then(|p| p.last().copied())
-                    .is_some_and(|p| last.saturating_duration_since(p.to) < AFTERMATH);
-                if stolen >= 0.5 * gap.as_secs_f64() || gap >= STOPPED || aftermath {
+                let aftermath = last_pause_end
+                    .is_some_and(|end| last.saturating_duration_since(end) < AFTERMATH);
+                if paused {
+                    last_pause_end = Some(now);
+                }
+                if paused || aftermath {
                     if let Ok(mut p) = self.pauses.lock() {
                         p.push(Pause {
                             from: last,

@@ -105,8 +105,18 @@ fn stream_until(
     }
 }
 
-/// The fly-and-failsafe scenario, same steps for both personalities.
+/// The fly-and-failsafe scenario, same steps for both personalities. The emulated autopilot
+/// runs on the wall clock (offboard entry counts setpoints in the last second, loss timeouts
+/// are wall time): judged on an attempt the host ran through.
 fn connect_mode_arm_stream_failsafe(p: Personality, profile: AutopilotProfile) {
+    osprey_sitl::host::unless_host_paused(
+        &format!("connect_mode_arm_stream_failsafe {p:?}"),
+        3,
+        || connect_mode_arm_stream_failsafe_once(p, profile),
+    );
+}
+
+fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfile) {
     let mut cfg = fc_cfg(p);
     cfg = match p {
         Personality::Px4 => cfg.with_param("COM_OF_LOSS_T", 0.5),
@@ -301,6 +311,15 @@ fn px4_offboard_needs_a_setpoint_stream_first() {
 
 #[test]
 fn px4_engage_reads_com_of_loss_t() {
+    // Wall-clock waits against the emulated autopilot: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "px4_engage_reads_com_of_loss_t",
+        3,
+        px4_engage_reads_com_of_loss_t_once,
+    );
+}
+
+fn px4_engage_reads_com_of_loss_t_once() {
     let fc = spawn_fc(fc_cfg(Personality::Px4).with_param("COM_OF_LOSS_T", 0.7));
     let link = link_to(&fc, AutopilotProfile::Px4);
     link.wait_for_autopilot(T).unwrap();
@@ -463,6 +482,15 @@ fn signed_link_end_to_end_and_key_file_mode_checked() {
 
 #[test]
 fn gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed() {
+    // Wall-clock waits against the emulated autopilot: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed",
+        3,
+        gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed_once,
+    );
+}
+
+fn gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed_once() {
     for allow in [false, true] {
         let fc = spawn_fc(fc_cfg(Personality::Px4));
         let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();

@@ -113,7 +113,16 @@ fn stream_for(
     }
 }
 
+/// The emulated autopilot runs on the wall clock here (its offboard entry counts setpoints
+/// in the last second, its loss timeouts are wall time): judged on an attempt the host ran
+/// through.
 fn fly_and_failsafe(p: Personality, profile: AutopilotProfile) {
+    osprey_sitl::host::unless_host_paused(&format!("fly_and_failsafe {p:?}"), 3, || {
+        fly_and_failsafe_once(p, profile)
+    });
+}
+
+fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
     let plant = Plant::new(VehicleParams::default(), EnvironmentParams::default()).unwrap();
     let ground_z = plant.state().pos_w_m.z;
     let eta0 = plant.state().eta_rad;

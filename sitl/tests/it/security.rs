@@ -119,6 +119,13 @@ fn sat_msg() -> MavMessage {
 #[test]
 fn given_both_ends_signing_when_a_rogue_sends_unsigned_forged_and_replayed_frames_then_both_drop_and_count_them()
  {
+    // Waits on the wall clock for the emulated autopilot's thread: judged on an attempt the
+    // host ran through.
+    osprey_sitl::host::unless_host_paused("given_both_ends_signing_when_a_rogue_sends_unsigned_forged_and_replayed_frames_then_both_drop_and_count_them", 3, given_both_ends_signing_when_a_rogue_sends_unsigned_forged_and_replayed_frames_then_both_drop_and_count_them_once);
+}
+
+fn given_both_ends_signing_when_a_rogue_sends_unsigned_forged_and_replayed_frames_then_both_drop_and_count_them_once()
+ {
     // Given: the emulated autopilot and Osprey share a key; Osprey reads it from a 0600 file.
     let key = [0x5Au8; 32];
     let path = key_file("e2e", &key, 0o600);
@@ -230,6 +237,16 @@ fn given_both_ends_signing_when_a_rogue_sends_unsigned_forged_and_replayed_frame
 
 #[test]
 fn given_frames_from_other_ids_then_the_link_and_the_autopilot_count_and_ignore_them() {
+    // Waits on the wall clock for the emulated autopilot's thread: judged on an attempt the
+    // host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "given_frames_from_other_ids_then_the_link_and_the_autopilot_count_and_ignore_them",
+        3,
+        given_frames_from_other_ids_then_the_link_and_the_autopilot_count_and_ignore_them_once,
+    );
+}
+
+fn given_frames_from_other_ids_then_the_link_and_the_autopilot_count_and_ignore_them_once() {
     // Given: an unsigned link (ids are all that tells senders apart) to a PX4 emulator that
     // knows the companion as (1, 191), Osprey's defaults.
     let (link, fc) = udpin_pair(
@@ -335,6 +352,17 @@ fn command(cmd: MavCmd, p1: f32, p2: f32, p3: f32) -> MavMessage {
 #[test]
 #[allow(deprecated)] // SET_MODE: QGroundControl still sends it.
 fn given_a_gcs_route_then_arming_offboard_and_setpoints_pass_only_when_the_config_allows() {
+    // Waits on the wall clock for the emulated autopilot's thread: judged on an attempt the
+    // host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "given_a_gcs_route_then_arming_offboard_and_setpoints_pass_only_when_the_config_allows",
+        3,
+        given_a_gcs_route_then_arming_offboard_and_setpoints_pass_only_when_the_config_allows_once,
+    );
+}
+
+#[allow(deprecated)] // SET_MODE: QGroundControl still sends it.
+fn given_a_gcs_route_then_arming_offboard_and_setpoints_pass_only_when_the_config_allows_once() {
     for allow in [false, true] {
         // Given: Osprey routes the autopilot to a GCS, configured as a user would.
         let fc = spawn_fc(FcConfig::new(
