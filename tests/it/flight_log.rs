@@ -337,7 +337,19 @@ fn child_writes_ticks_until_killed() {
 
 #[test]
 fn a_killed_writer_loses_at_most_the_last_second() {
-    let path = dir("sigkill").join("killed.mcap");
+    // "The last second" of the time it ran: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "a_killed_writer_loses_at_most_the_last_second",
+        3,
+        a_killed_writer_loses_at_most_the_last_second_once,
+    );
+}
+
+fn a_killed_writer_loses_at_most_the_last_second_once() {
+    // Its own file per attempt: a child left by a failed one must not write into the next.
+    static ATTEMPT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = ATTEMPT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let path = dir(&format!("sigkill-{n}")).join("killed.mcap");
     let mut child = Command::new(std::env::current_exe().unwrap())
         .args([
             "--exact",
