@@ -146,6 +146,16 @@ fn both_joints_follow_a_trajectory_streamed_at_100_hz() {
 
 #[test]
 fn a_step_moves_at_the_profile_velocity_not_faster() {
+    // The emulated servo moves on the wall clock between the test's reads: judged on an
+    // attempt the host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "a_step_moves_at_the_profile_velocity_not_faster",
+        3,
+        a_step_moves_at_the_profile_velocity_not_faster_once,
+    );
+}
+
+fn a_step_moves_at_the_profile_velocity_not_faster_once() {
     let c = ArmConfig {
         profile_velocity_rad_s: 1.5,
         profile_accel_rad_s2: 10.0,
