@@ -368,6 +368,15 @@ fn gravity_torque(p: &VehicleParams, g: f64, eta: [f64; 2]) -> [f64; 2] {
 
 #[test]
 fn on_the_ground_reversed_servos_hold_the_arm_against_its_weight() {
+    // The servo plant runs on the wall clock: judged on an attempt the host ran through.
+    osprey_sitl::host::unless_host_paused(
+        "on_the_ground_reversed_servos_hold_the_arm_against_its_weight",
+        3,
+        on_the_ground_reversed_servos_hold_the_arm_against_its_weight_once,
+    );
+}
+
+fn on_the_ground_reversed_servos_hold_the_arm_against_its_weight_once() {
     let params = VehicleParams::default();
     let env = EnvironmentParams::default();
     let g = env.gravity_m_s2;
