@@ -97,6 +97,23 @@ fn connect(c: &MocapConfig, opts: ClientOptions) -> Result<NatNetClient, ClientE
     NatNetClient::connect(c, opts, Arc::new(MonotonicClock::new()))
 }
 
+/// A client connected to a server that streams only when told (`send_next_frame`): the
+/// handshake is answered on a thread, then the server is handed back.
+fn connect_by_hand(scfg: &MotiveConfig) -> (NatNetClient, MotiveServer) {
+    let mut server = MotiveServer::bind(scfg.clone(), source).unwrap();
+    let (stop_tx, stop_rx) = mpsc::channel::<()>();
+    let answering = std::thread::spawn(move || {
+        let until = Instant::now() + Duration::from_secs(3);
+        while stop_rx.try_recv().is_err() && Instant::now() < until {
+            server.serve_commands(Duration::from_millis(5)).unwrap();
+        }
+        server
+    });
+    let client = connect(&client_cfg(scfg), ClientOptions::default()).unwrap();
+    stop_tx.send(()).unwrap();
+    (client, answering.join().unwrap())
+}
+
 fn frames(client: &mut NatNetClient, n: usize) -> Vec<Received> {
     let deadline = Instant::now() + Duration::from_secs(10);
     let mut out = Vec::new();
@@ -560,19 +577,7 @@ fn given_a_second_of_queued_frames_when_drained_then_only_the_newest_is_handed_o
         rate_hz: 240.0,
         ..server_cfg(48220, Transport::Unicast)
     };
-    let mut server = MotiveServer::bind(scfg.clone(), source).unwrap();
-    let (stop_tx, stop_rx) = mpsc::channel::<()>();
-    let answering = std::thread::spawn(move || {
-        // Answer the handshake, then hand the server back.
-        let until = Instant::now() + Duration::from_secs(3);
-        while stop_rx.try_recv().is_err() && Instant::now() < until {
-            server.serve_commands(Duration::from_millis(5)).unwrap();
-        }
-        server
-    });
-    let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
-    stop_tx.send(()).unwrap();
-    let mut server = answering.join().unwrap();
+    let (mut client, mut server) = connect_by_hand(&scfg);
     // 240 frames queue on the client's socket, unread.
     for _ in 0..240 {
         assert!(server.send_next_frame().unwrap());
@@ -616,18 +621,7 @@ fn given_a_stall_with_every_frame_queued_twice_then_each_second_copy_is_a_duplic
         also_unicast: true,
         ..server_cfg(48230, multicast(23))
     };
-    let mut server = MotiveServer::bind(scfg.clone(), source).unwrap();
-    let (stop_tx, stop_rx) = mpsc::channel::<()>();
-    let answering = std::thread::spawn(move || {
-        let until = Instant::now() + Duration::from_secs(3);
-        while stop_rx.try_recv().is_err() && Instant::now() < until {
-            server.serve_commands(Duration::from_millis(5)).unwrap();
-        }
-        server
-    });
-    let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
-    stop_tx.send(()).unwrap();
-    let mut server = answering.join().unwrap();
+    let (mut client, mut server) = connect_by_hand(&scfg);
     for _ in 0..600 {
         assert!(server.send_next_frame().unwrap());
     }
