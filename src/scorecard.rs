@@ -81,6 +81,11 @@ pub struct Scorecard {
     pub gains: String,
     /// Inner attitude path of the (emulated) autopilot: `px4` or `adaptive`.
     pub attitude: String,
+    /// The autopilot that flew: `fast` (the in-process inner loop), `emulated-px4`,
+    /// `emulated-ardupilot` (the wire SITL's emulator), `px4-sitl`, `ardupilot-sitl` (real
+    /// firmware), or empty where the log does not say.
+    #[serde(default)]
+    pub autopilot: String,
     pub mode: Mode,
     pub seed: u64,
     pub sim_s: f64,
@@ -128,6 +133,7 @@ impl Scorecard {
             ("controller", self.controller.clone()),
             ("gains", self.gains.clone()),
             ("attitude", self.attitude.clone()),
+            ("autopilot", self.autopilot.clone()),
             ("mode", mode.to_string()),
             ("seed", self.seed.to_string()),
             ("sim_s", format!("{:.3}", self.sim_s)),
@@ -190,6 +196,7 @@ pub struct FlightSetup {
     pub controller: String,
     pub gains: String,
     pub attitude: String,
+    pub autopilot: String,
     pub mode: Mode,
     pub seed: u64,
     /// Start of the score window, s after the take-off began.
@@ -317,6 +324,7 @@ pub fn score_flight(
         controller: setup.controller.clone(),
         gains: setup.gains.clone(),
         attitude: setup.attitude.clone(),
+        autopilot: setup.autopilot.clone(),
         mode: setup.mode,
         seed: setup.seed,
         sim_s: truth.last().map_or(0.0, |t| t.t_s),
@@ -524,6 +532,7 @@ mod tests {
             controller: "adaptive".into(),
             gains: "default".into(),
             attitude: "px4".into(),
+            autopilot: "fast".into(),
             mode: Mode::Fast,
             seed: 1,
             sim_s: 1.0,

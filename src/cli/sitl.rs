@@ -77,6 +77,11 @@ pub struct SitlArgs {
     /// of F of one core, needs root) or `busy:N` (one core shared with N busy threads).
     #[arg(long, value_name = "quota:F|busy:N", value_parser = parse_starve)]
     pub starve: Option<osprey_sitl::starve::Starve>,
+    /// Wire mode: the autopilot flown. `px4` or `ardupilot`: the emulator's personality
+    /// (default: the config's `autopilot.profile`); the companion's profile follows it, so
+    /// the same config and mission fly either.
+    #[arg(long, value_name = "px4|ardupilot")]
+    pub autopilot: Option<String>,
     /// List the built-in scenarios and registered controllers, and exit.
     #[arg(long)]
     pub list: bool,
@@ -133,6 +138,13 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
     }
     if !args.fast {
         return wire(&args, &base);
+    }
+    if args.autopilot.is_some() {
+        eprintln!(
+            "error: --autopilot is a wire-mode option: the fast SITL flies its own in-process \
+             inner loop (drop --fast)"
+        );
+        return Ok(ExitCode::from(EXIT_USAGE));
     }
     let gains: GainSet = args.gains.parse().map_err(anyhow::Error::msg)?;
     let attitude = match args.attitude.as_deref() {
@@ -226,6 +238,7 @@ fn table(cards: &[&Scorecard]) -> String {
 }
 
 fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
+    use osprey_sitl::fc::Personality;
     use osprey_sitl::wire::{self, WireError, WireOptions};
     use osprey_sitl::world::Pacing;
     if args.compare || args.attitude.is_some() {
@@ -233,6 +246,15 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(EXIT_USAGE));
     }
     let gains: GainSet = args.gains.parse().map_err(anyhow::Error::msg)?;
+    let personality = match args.autopilot.as_deref() {
+        None => None,
+        Some("px4") => Some(Personality::Px4),
+        Some("ardupilot") => Some(Personality::Ardupilot),
+        Some(other) => {
+            eprintln!("error: --autopilot {other:?}: expected px4 or ardupilot");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
     let scenario = match Scenario::load(&args.scenario) {
         Ok(s) => s,
         Err(e) => {
@@ -259,6 +281,7 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
         mocap_duplicates: args.mocap_duplicates,
         start_delay: std::time::Duration::from_secs_f64(args.start_delay_s.unwrap_or(0.0).max(0.0)),
         starve: args.starve,
+        personality,
         ..WireOptions::default()
     };
     if !args.realtime && (args.starve.is_some() || args.start_delay_s.is_some()) {

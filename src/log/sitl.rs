@@ -158,6 +158,7 @@ pub fn metadata(rec: &SitlRecord<'_>) -> Result<BTreeMap<String, String>, serde_
     put("controller", s.controller.clone());
     put("gains", s.gains.clone());
     put("attitude", s.attitude.clone());
+    put("autopilot", s.autopilot.clone());
     put("mode", mode_name(s.mode).into());
     put("seed", s.seed.to_string());
     put("score_from_s", s.score_from_s.to_string());
@@ -230,6 +231,11 @@ pub fn parse_metadata(
         controller: get("controller")?.clone(),
         gains: get("gains")?.clone(),
         attitude: get("attitude")?.clone(),
+        // Logs written before the key existed flew the emulated PX4.
+        autopilot: m
+            .get("autopilot")
+            .cloned()
+            .unwrap_or_else(|| "emulated-px4".into()),
         mode,
         seed: u("seed")?,
         score_from_s: f("score_from_s")?,

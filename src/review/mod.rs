@@ -70,6 +70,7 @@ const NOT_IN_COMPANION_LOG: &[&str] = &[
     "controller",
     "gains",
     "attitude",
+    "autopilot",
     "seed",
     "wall_s",
     "pos_rms_pickdrop_m",
@@ -254,6 +255,7 @@ fn companion_card(d: &FlightLogData) -> Result<ReviewCard, ReviewError> {
         controller: String::new(),
         gains: String::new(),
         attitude: String::new(),
+        autopilot: String::new(),
         mode,
         seed: 0,
         score_from_s: 0.0,
@@ -1029,7 +1031,7 @@ pub fn report_html(
         let _ = write!(h, "<tr><td>{k}</td><td>{}</td></tr>", esc(&get(k)));
     }
     if let Some(s) = &d.sitl {
-        for k in ["controller", "gains", "attitude", "seed"] {
+        for k in ["controller", "gains", "attitude", "autopilot", "seed"] {
             if let Some(v) = s.get(k) {
                 let _ = write!(h, "<tr><td>sitl {k}</td><td>{}</td></tr>", esc(v));
             }

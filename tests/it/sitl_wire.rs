@@ -71,6 +71,55 @@ fn osprey_sitl_flies_the_paper_lemniscate_in_wire_mode_within_the_control_thresh
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// The runtime's ArduPilot path (GUIDED_NOGPS, its thrust mapping and mode numbers), flown
+/// end to end with the same config and mission: only `--autopilot` changes. The emulator's
+/// ArduPilot personality refuses PX4's mode numbers, so a companion left on the PX4 profile
+/// would never engage.
+#[test]
+fn osprey_sitl_flies_the_paper_lemniscate_against_the_ardupilot_personality() {
+    let d = dir("ardupilot");
+    let o = Command::new(env!("CARGO_BIN_EXE_osprey"))
+        .args(["sitl", "--json", "--autopilot", "ardupilot", "--log-dir"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: Value = serde_json::from_str(stdout.trim()).unwrap();
+    eprintln!("{v}");
+    assert_eq!(v["autopilot"], "emulated-ardupilot");
+    assert_eq!(v["crashed"], false);
+    assert_eq!(v["failsafes"], Value::Array(vec![]), "{v}");
+    assert!(num(&v, "pos_rms_m") <= 0.03, "{v}");
+    assert!(num(&v, "mass_step_settle_s") <= 3.0, "{v}");
+    assert!(num(&v, "sim_s") >= 70.0);
+    assert!(num(&v, "setpoints_tx") >= 65.0 * 120.0);
+    let log = mcap_in(&d).expect("a flight log in --log-dir");
+    let data = reader::read_file(&log).unwrap();
+    assert!(data.is_complete(), "{}", data.describe());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn osprey_sitl_refuses_an_unknown_autopilot_and_autopilot_in_fast_mode() {
+    for args in [
+        &["sitl", "--autopilot", "betaflight"][..],
+        &["sitl", "--fast", "--autopilot", "px4"][..],
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_osprey"))
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("--autopilot"), "{args:?}: {err}");
+    }
+}
+
 #[test]
 fn a_wire_sitl_killed_mid_flight_leaves_a_log_that_reads_back_to_within_a_second() {
     // "Within a second" of the time it ran: judged on an attempt the host ran through.

@@ -727,6 +727,7 @@ fn score(
         controller: name,
         gains,
         attitude: path.name().to_string(),
+        autopilot: "fast".into(),
         mode: Mode::Fast,
         seed,
         sim_s,

@@ -38,6 +38,7 @@ use osprey::time::{SimClock, Stamp};
 
 use crate::fast::scenario::FigureSpec;
 use crate::fast::{GainSet, Scenario, companion_config};
+use crate::fc::Personality;
 use crate::world::faults::FaultSchedule;
 use crate::world::{Pacing, SimWorld, WorldConfig, WorldError};
 
@@ -88,6 +89,9 @@ pub struct WireOptions {
     pub start_delay: Duration,
     /// Realtime: starve the companion's threads of CPU ([`crate::starve`]).
     pub starve: Option<crate::starve::Starve>,
+    /// Which firmware the emulated autopilot is (`osprey sitl --autopilot px4|ardupilot`);
+    /// the companion's `autopilot.profile` follows it. `None`: the config's profile.
+    pub personality: Option<Personality>,
 }
 
 impl Default for WireOptions {
@@ -108,6 +112,7 @@ impl Default for WireOptions {
             mocap_duplicates: false,
             start_delay: Duration::ZERO,
             starve: None,
+            personality: None,
         }
     }
 }
@@ -235,7 +240,12 @@ pub fn run(
         ));
     }
     let mut cfg = companion_config(scenario, base, opts.gains)?;
+    let personality = opts.personality.unwrap_or(match cfg.autopilot.profile {
+        AutopilotProfile::Px4 => Personality::Px4,
+        AutopilotProfile::Ardupilot => Personality::Ardupilot,
+    });
     let mut wc = WorldConfig::new(scenario.clone());
+    wc.personality = personality;
     wc.seed = opts.seed;
     wc.pacing = opts.pacing;
     wc.servo_mounts = WorldConfig::mounts_from(&cfg.arm);
@@ -264,8 +274,11 @@ pub fn run(
     }
     let mut world = SimWorld::spawn(wc)?;
     let ep = world.endpoints().clone();
-    // Only the addresses change.
-    cfg.autopilot.profile = AutopilotProfile::Px4;
+    // Only the addresses change, and the profile follows the firmware flown.
+    cfg.autopilot.profile = match personality {
+        Personality::Px4 => AutopilotProfile::Px4,
+        Personality::Ardupilot => AutopilotProfile::Ardupilot,
+    };
     cfg.autopilot.connection = ep.mavlink.clone();
     cfg.autopilot.gcs = None;
     cfg.mocap = osprey::config::MocapConfig {
@@ -441,7 +454,7 @@ pub fn run(
         .with_plant(|p| (p.hardest_touchdown(), p.touchdown_count()))
         .unwrap_or((None, 0));
     drop(world);
-    let setup = score_setup(scenario, opts);
+    let setup = score_setup(scenario, opts, personality);
     let counts = score_counts(&report, wall.elapsed().as_secs_f64());
     let (ticks, truth_samples) = score_inputs(&report, &truth, &ee_b);
     let card = scorecard::score_flight(&setup, &counts, &ticks, &truth_samples);
@@ -577,7 +590,7 @@ pub fn score_inputs(
 }
 
 /// What the scorecard needs to know about the flight beyond its samples.
-pub fn score_setup(scenario: &Scenario, opts: &WireOptions) -> FlightSetup {
+pub fn score_setup(scenario: &Scenario, opts: &WireOptions, autopilot: Personality) -> FlightSetup {
     let name = opts.controller.clone();
     let gains = if name == osprey::control::registry::PRIMARY {
         opts.gains.name().to_string()
@@ -589,6 +602,11 @@ pub fn score_setup(scenario: &Scenario, opts: &WireOptions) -> FlightSetup {
         controller: name,
         gains,
         attitude: scenario.autopilot.attitude.name().to_string(),
+        autopilot: match autopilot {
+            Personality::Px4 => "emulated-px4",
+            Personality::Ardupilot => "emulated-ardupilot",
+        }
+        .into(),
         mode: Mode::Wire,
         seed: opts.seed.unwrap_or(scenario.seed),
         score_from_s: scenario.score_from_s(),
