@@ -230,8 +230,11 @@ impl MissionFile {
                     ramp_s,
                     duration_s,
                 } => (
+                    // A leg ends at rest (the ramp mirrored), so the next leg or the
+                    // landing starts without a velocity step.
                     Reference::Lemniscate(
                         Lemniscate::new(at, *half_x_m, *half_y_m, *period_s, *ramp_s, yaw)
+                            .and_then(|l| l.stopping_at(*duration_s))
                             .map_err(|e| bad(n, e))?,
                     ),
                     *duration_s,

@@ -14,6 +14,12 @@
 //! φ = ω T_r ∫S and after the ramp φ = ω (t − T_r/2). Since S', S'', S''' vanish at both ends,
 //! the position is continuous to snap at t = 0 (from rest) and at t = T_r.
 //!
+//! A lemniscate that stops ([`Lemniscate::stopping_at`] t_s, as a mission leg of finite
+//! duration does) ramps its phase rate down the same way over the last T_r, mirror image of
+//! the ramp-up: φ̇ = ω S((t_s − t)/T_r). It comes to rest at φ = ω (t_s − T_r), continuous to
+//! snap, and holds that point after t_s (a leg that ends at full speed hands the next leg or
+//! the landing a velocity step).
+//!
 //! Derivatives of f(φ(t)) by Faà di Bruno, up to the fourth:
 //! `ḟ = f'φ̇`, `f̈ = f''φ̇² + f'φ̈`, `f⃛ = f'''φ̇³ + 3f''φ̇φ̈ + f'φ⃛`,
 //! `f⁗ = f''''φ̇⁴ + 6f'''φ̇²φ̈ + f''(3φ̈² + 4φ̇φ⃛) + f'φ⁗`.
@@ -37,6 +43,8 @@ pub struct Lemniscate {
     /// Phase-rate ramp from rest; 0 starts at full speed (a velocity step).
     pub ramp_s: f64,
     pub yaw_rad: f64,
+    /// When it comes to rest (the ramp-down ends), s; `None`: it never stops.
+    pub stop_s: Option<f64>,
 }
 
 impl Lemniscate {
@@ -67,6 +75,24 @@ impl Lemniscate {
             period_s,
             ramp_s,
             yaw_rad,
+            stop_s: None,
+        })
+    }
+
+    /// The same figure, ramping down to rest over the last `ramp_s` before `stop_s` and
+    /// holding there. Needs room for both ramps: `stop_s ≥ 2 ramp_s`.
+    pub fn stopping_at(self, stop_s: f64) -> Result<Self, TrajError> {
+        positive("lemniscate stop time", stop_s)?;
+        if stop_s < 2.0 * self.ramp_s {
+            return Err(TrajError::TooShort {
+                what: "lemniscate (ramp up and down)",
+                value: stop_s,
+                min: 2.0 * self.ramp_s,
+            });
+        }
+        Ok(Self {
+            stop_s: Some(stop_s),
+            ..self
         })
     }
 
@@ -75,6 +101,24 @@ impl Lemniscate {
         let w = TAU / self.period_s;
         let t = t_s.max(0.0);
         let tr = self.ramp_s;
+        if let Some(ts) = self.stop_s {
+            // Rest point: ramp-up ω T_r/2 + cruise ω (t_s − 2T_r) + ramp-down ω T_r/2.
+            let end = w * (ts - tr);
+            if t >= ts {
+                return [end, 0.0, 0.0, 0.0, 0.0];
+            }
+            if tr > 0.0 && t > ts - tr {
+                // Mirror of the ramp-up in s = t_s − t: odd time derivatives change sign.
+                let u = (ts - t) / tr;
+                return [
+                    end - w * tr * deriv(&SMOOTHSTEP7_INTEGRAL, u, 0, 1.0),
+                    w * deriv(&SMOOTHSTEP7, u, 0, 1.0),
+                    -w * deriv(&SMOOTHSTEP7, u, 1, tr),
+                    w * deriv(&SMOOTHSTEP7, u, 2, tr),
+                    -w * deriv(&SMOOTHSTEP7, u, 3, tr),
+                ];
+            }
+        }
         if tr > 0.0 && t < tr {
             let u = t / tr;
             [

@@ -91,6 +91,12 @@ pub enum TrajError {
     Singular,
     #[error("sequence legs must start at increasing times ≥ 0")]
     LegOrder,
+    #[error("{what} needs at least {min} s, got {value} s")]
+    TooShort {
+        what: &'static str,
+        value: f64,
+        min: f64,
+    },
 }
 
 pub(crate) fn positive(what: &'static str, value: f64) -> Result<f64, TrajError> {

@@ -143,6 +143,39 @@ fn given_a_lemniscate_when_differentiated_then_analytic_matches_finite_differenc
     assert_continuous_at(&tr, 3.0, 4, "lemniscate ramp end");
 }
 
+/// A leg of finite duration comes to rest: the phase rate ramps down over the last T_r,
+/// smooth to snap at both ends of the ramp, and holds the rest point φ = ω (t_s − T_r).
+#[test]
+fn given_a_lemniscate_that_stops_then_it_ramps_down_to_rest_and_holds() {
+    let stop = 20.0;
+    let tr = lemniscate().stopping_at(stop).unwrap();
+    // Unchanged before the ramp-down.
+    let free = lemniscate();
+    for t in [0.5, 3.0, 9.0, 16.9] {
+        assert_eq!(tr.sample(t), free.sample(t), "t = {t}");
+    }
+    for t in [17.2, 18.5, 19.9] {
+        assert_derivatives_match_fd(&tr, t, "stopping lemniscate");
+    }
+    assert_continuous_at(&tr, 17.0, 4, "ramp-down start");
+    assert_continuous_at(&tr, stop, 4, "rest");
+    let w = std::f64::consts::TAU / 10.0;
+    let phi = w * (stop - 3.0);
+    let c = Vector3::new(0.2, -0.1, 1.0);
+    let rest = c + Vector3::new(phi.sin(), 0.5 * (2.0 * phi).sin(), 0.0);
+    for t in [stop, stop + 0.5, stop + 100.0] {
+        let p = tr.sample(t);
+        assert!((p.pos_w_m - rest).norm() < 1e-9, "t = {t}: {}", p.pos_w_m);
+        for d in &derivs(&p)[1..] {
+            assert!(d.norm() < 1e-9, "t = {t}: not at rest: {d}");
+        }
+    }
+    // No room for both ramps: refused, named.
+    let e = lemniscate().stopping_at(5.0).unwrap_err();
+    assert!(matches!(e, TrajError::TooShort { .. }), "{e}");
+    assert!(e.to_string().contains("ramp up and down"), "{e}");
+}
+
 #[test]
 fn given_minimum_snap_when_sampled_then_it_passes_every_waypoint_at_its_knot_from_rest_to_rest() {
     let tr = minsnap();

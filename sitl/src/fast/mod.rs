@@ -288,14 +288,29 @@ pub fn trajectory(scenario: &Scenario, start: Vector3<f64>) -> Result<Sequence, 
             period_s,
             ramp_s,
         } => Reference::Lemniscate(
-            Lemniscate::new(top, *half_x_m, *half_y_m, *period_s, *ramp_s, 0.0).map_err(setup)?,
+            Lemniscate::new(top, *half_x_m, *half_y_m, *period_s, *ramp_s, 0.0)
+                .and_then(|l| l.stopping_at(scenario.figure_s()))
+                .map_err(setup)?,
         ),
         FigureSpec::Minsnap { segment_s, .. } => {
             let pts: Vec<Vector3<f64>> = scenario.waypoints().iter().map(|w| top + w).collect();
             Reference::MinSnap(MinSnap::new(&pts, segment_s, 0.0).map_err(setup)?)
         }
     };
-    Sequence::new(vec![(0.0, Reference::Takeoff(takeoff)), (t_up, figure)]).map_err(setup)
+    // Then hold where the figure came to rest (a minimum-snap figure already holds its last
+    // waypoint; a hover holds the take-off point).
+    let mut legs = vec![(0.0, Reference::Takeoff(takeoff))];
+    let t_hold = t_up + scenario.figure_s();
+    let rest = figure.sample(scenario.figure_s()).pos_w_m;
+    let lemniscate = matches!(figure, Reference::Lemniscate(_));
+    legs.push((t_up, figure));
+    if lemniscate && scenario.end_hold_s > 0.0 {
+        legs.push((
+            t_hold,
+            Reference::Hover(Hover::new(rest, 0.0).map_err(setup)?),
+        ));
+    }
+    Sequence::new(legs).map_err(setup)
 }
 
 /// Fly one controller (from the registry by name) through a scenario.

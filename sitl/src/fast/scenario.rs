@@ -240,6 +240,11 @@ pub struct Scenario {
     pub plant_rate_hz: f64,
     pub takeoff: TakeoffSpec,
     pub figure: FigureSpec,
+    /// The figure comes to rest this long before `duration_s` and the vehicle hovers there
+    /// for the rest (then the wire mission lands): a flight ends at rest, as a pilot would
+    /// land it. Default 2 s.
+    #[serde(default = "default_end_hold")]
+    pub end_hold_s: f64,
     pub arm: ArmSpec,
     #[serde(default)]
     pub payload: Vec<PayloadEvent>,
@@ -266,6 +271,9 @@ fn default_vehicle() -> String {
 }
 fn default_plant_rate() -> f64 {
     1000.0
+}
+fn default_end_hold() -> f64 {
+    2.0
 }
 
 impl Scenario {
@@ -311,6 +319,11 @@ impl Scenario {
         })
     }
 
+    /// How long the figure flies after the take-off before it holds at rest, s.
+    pub fn figure_s(&self) -> f64 {
+        self.duration_s - self.takeoff.duration_s - self.end_hold_s
+    }
+
     /// Start of the score window, s.
     pub fn score_from_s(&self) -> f64 {
         self.score.from_s.unwrap_or(self.takeoff.duration_s)
@@ -335,6 +348,22 @@ impl Scenario {
         }
         if !pos(self.takeoff.height_m) || !pos(self.takeoff.duration_s) {
             return bad("takeoff.height_m and takeoff.duration_s must be > 0".into());
+        }
+        if !(self.end_hold_s.is_finite() && self.end_hold_s >= 0.0 && self.figure_s() > 0.0) {
+            return bad(format!(
+                "end_hold_s = {} must be ≥ 0 and leave the figure time: duration_s {} − \
+                 takeoff {} − end_hold_s",
+                self.end_hold_s, self.duration_s, self.takeoff.duration_s
+            ));
+        }
+        if let FigureSpec::Lemniscate { ramp_s, .. } = &self.figure
+            && self.figure_s() < 2.0 * ramp_s
+        {
+            return bad(format!(
+                "the lemniscate flies {:.3} s (duration_s − takeoff − end_hold_s): too short \
+                 to ramp up and down over ramp_s = {ramp_s} s each",
+                self.figure_s()
+            ));
         }
         let m = &self.mocap;
         if !(pos(m.rate_hz) && m.rate_hz <= 1000.0) {

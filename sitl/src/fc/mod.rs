@@ -12,6 +12,7 @@
 //! | modes | DO_SET_MODE / SET_MODE custom mode, main<<16 \| sub<<24 | DO_SET_MODE / SET_MODE, mode number |
 //! | external mode | OFFBOARD (6); refused unless setpoints arrive at ≥ 2 Hz | GUIDED_NOGPS (20) |
 //! | loss of setpoints | after COM_OF_LOSS_T → AUTO.LAND | after GUID_TIMEOUT → level, LAND |
+//! | landing mode | holds the entry position (MPC_XY_P, MPC_XY_VEL_P_ACC, MPC_TILTMAX_LND) | holds it (PSC_POSXY_P, PSC_VELXY_P, 20° lean) |
 //! | thrust | normalised 0..1 | normalised only with GUID_OPTIONS bit 3, else climb rate |
 //! | parameters | bytewise integer encoding | C-cast encoding |
 //!
@@ -20,6 +21,9 @@
 //! every mode or arming change), ATTITUDE_QUATERNION, LOCAL_POSITION_NED (from the vision
 //! input), SYS_STATUS, BATTERY_STATUS at the rates asked for with MAV_CMD_SET_MESSAGE_INTERVAL,
 //! COMMAND_ACK, STATUSTEXT, the parameter protocol, optional MAVLink 2 signing.
+//!
+//! The landing mode holds position only while the vision pose is fresh (the estimator's
+//! only position source under mocap); without it, or entered without it, it descends level.
 //!
 //! Deliberate differences from the real firmware, for testability: the failsafe LAND of the
 //! ArduPilot personality is a mode change (real ArduPilot levels and holds altitude in
@@ -103,6 +107,9 @@ const STREAM_MIN_COUNT: usize = 2;
 const STREAM_MAX_AGE_S: f64 = 0.5;
 /// A vision pose older than this does not count for arming.
 const VISION_MAX_AGE_S: f64 = 0.5;
+/// ArduPilot's LAND flies its loiter controller, whose lean limit defaults to two thirds of
+/// ANGLE_MAX (30°).
+const LAND_TILT_MAX_DEG_ARDUPILOT: f64 = 20.0;
 /// Streams the emulator can send, by message id.
 const STREAMABLE: [u32; 4] = [1, 31, 32, 147];
 
@@ -602,6 +609,9 @@ struct Emulator {
     target_since_mode: bool,
     vision: Option<Vision>,
     vel_ned: Vector3<f64>,
+    /// Where the landing mode holds horizontally (NED x, y of the vision pose when it was
+    /// entered); `None` without a fresh vision pose then: it descends level.
+    land_hold_ned: Option<[f64; 2]>,
     intervals: HashMap<u32, (f64, f64)>,
     next_hb_s: f64,
     last_step_s: f64,
@@ -637,6 +647,7 @@ impl Emulator {
             target_since_mode: false,
             vision: None,
             vel_ned: Vector3::zeros(),
+            land_hold_ned: None,
             intervals: HashMap::new(),
             next_hb_s: 0.0,
             last_step_s: 0.0,
@@ -1040,6 +1051,14 @@ impl Emulator {
         };
         if changed {
             self.target_since_mode = false;
+            // PX4's AUTO.LAND and ArduPilot's LAND hold the position where they began when
+            // the estimator has one (here: a fresh vision pose); without one they descend
+            // level and drift.
+            self.land_hold_ned = if custom == self.land_mode() && self.vision_ok(self.now_s) {
+                self.vision.as_ref().map(|v| [v.pos_ned.x, v.pos_ned.y])
+            } else {
+                None
+            };
             self.send_heartbeat();
         }
     }
@@ -1153,7 +1172,7 @@ impl Emulator {
         }
         if self.mode() == self.land_mode() {
             return VehicleCommand {
-                q_ned_frd: level,
+                q_ned_frd: self.land_attitude(yaw).unwrap_or(level),
                 thrust: ThrustCommand::Descend,
             };
         }
@@ -1162,6 +1181,53 @@ impl Emulator {
             q_ned_frd: level,
             thrust: ThrustCommand::ClimbRate(0.5),
         }
+    }
+
+    /// The landing mode's horizontal position hold, as the firmwares' position controllers
+    /// run it: velocity setpoint `P_pos (hold − p)`, acceleration `P_vel (v_sp − v)`, turned
+    /// into a tilt at the current heading and limited to the landing tilt (PX4
+    /// `MPC_XY_P`, `MPC_XY_VEL_P_ACC`, `MPC_TILTMAX_LND`; ArduPilot `PSC_POSXY_P`,
+    /// `PSC_VELXY_P` and its landing angle limit). `None` (descend level) without a hold
+    /// point or once the vision pose is stale: the estimator has no position then.
+    fn land_attitude(&self, yaw: f64) -> Option<UnitQuaternion<f64>> {
+        let hold = self.land_hold_ned?;
+        if !self.vision_ok(self.now_s) {
+            return None;
+        }
+        let v = self.vision.as_ref()?;
+        let (kp, kv, tilt_max_deg) = {
+            let o = lock(&self.shared.obs);
+            match self.cfg.personality {
+                Personality::Px4 => (
+                    o.params.get("MPC_XY_P").unwrap_or(0.95),
+                    o.params.get("MPC_XY_VEL_P_ACC").unwrap_or(1.8),
+                    o.params.get("MPC_TILTMAX_LND").unwrap_or(12.0),
+                ),
+                Personality::Ardupilot => (
+                    o.params.get("PSC_POSXY_P").unwrap_or(1.0),
+                    o.params.get("PSC_VELXY_P").unwrap_or(2.0),
+                    LAND_TILT_MAX_DEG_ARDUPILOT,
+                ),
+            }
+        };
+        let e = [hold[0] - v.pos_ned.x, hold[1] - v.pos_ned.y];
+        let a = [
+            kv * (kp * e[0] - self.vel_ned.x),
+            kv * (kp * e[1] - self.vel_ned.y),
+        ];
+        if !(a[0].is_finite() && a[1].is_finite()) {
+            return None;
+        }
+        // Heading frame: forward, right. Forward acceleration is nose down (negative FRD
+        // pitch), rightward acceleration is right wing down (positive roll).
+        let (s, c) = yaw.sin_cos();
+        let fwd = c * a[0] + s * a[1];
+        let right = -s * a[0] + c * a[1];
+        let g = 9.80665;
+        let lim = tilt_max_deg.to_radians();
+        let pitch = (-fwd / g).atan().clamp(-lim, lim);
+        let roll = (right / g).atan().clamp(-lim, lim);
+        Some(UnitQuaternion::from_euler_angles(roll, pitch, yaw))
     }
 
     fn send(&mut self, msg: MavMessage) {

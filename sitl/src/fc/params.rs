@@ -42,6 +42,10 @@ impl Params {
                 p("EKF2_EV_CTRL", 15.0, I32),
                 p("EKF2_HGT_REF", 3.0, I32),
                 p("EKF2_EV_DELAY", 0.0, F),
+                // The position controller's gains, as AUTO.LAND's horizontal hold uses them.
+                p("MPC_XY_P", 0.95, F),
+                p("MPC_XY_VEL_P_ACC", 1.8, F),
+                p("MPC_TILTMAX_LND", 12.0, F),
             ],
             Personality::Ardupilot => vec![
                 p("GUID_OPTIONS", 0.0, I32),
@@ -50,6 +54,8 @@ impl Params {
                 p("EK3_SRC1_POSXY", 6.0, I8),
                 p("EK3_SRC1_POSZ", 6.0, I8),
                 p("EK3_SRC1_YAW", 6.0, I8),
+                p("PSC_POSXY_P", 1.0, F),
+                p("PSC_VELXY_P", 2.0, F),
             ],
         };
         Self { personality, list }

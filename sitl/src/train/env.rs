@@ -685,6 +685,7 @@ fn hover_scenario(cfg: &EnvConfig) -> Scenario {
             duration_s: 1.0,
         },
         figure: FigureSpec::Hover,
+        end_hold_s: 0.0,
         arm: ArmSpec {
             knots: vec![],
             profile_velocity_rad_s: cfg.profile_velocity_rad_s,

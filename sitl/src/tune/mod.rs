@@ -176,10 +176,17 @@ impl Case {
         duration_s: f64,
     ) -> Result<Self, TuneError> {
         let d = duration_s;
-        let shortest = if payload_kg > 0.0 { 20.0 } else { 10.0 };
+        // A pick at 36 % must come after the 5 s take-off; a lemniscate needs its 3 s ramps
+        // up and down and the 2 s rest at the end after the take-off.
+        let shortest = match (payload_kg > 0.0, figure) {
+            (true, _) => 20.0,
+            (false, Figure::Lemniscate) => 13.0,
+            (false, Figure::HoverReach) => 10.0,
+        };
         if !(d.is_finite() && (shortest..=3600.0).contains(&d)) {
             return Err(TuneError::Spec(format!(
-                "case duration {d} s: needs [{shortest}, 3600] s (a pick at 36 % must come after the 5 s take-off)"
+                "case duration {d} s: needs [{shortest}, 3600] s (a pick at 36 % must come after \
+                 the 5 s take-off; a lemniscate needs 5 s take-off + 2 × 3 s ramp + 2 s rest)"
             )));
         }
         let pick = round_to(0.36 * d, 0.1);

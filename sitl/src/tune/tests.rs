@@ -121,10 +121,14 @@ fn given_a_half_kilo_payload_when_flown_then_the_paper_bounds_pin_and_wider_ones
 fn given_a_finished_sweep_then_csv_and_heatmap_hold_every_setting() {
     // The smallest real sweep: one short case, 2 × 2 bounds + paper, ρm halved.
     let mut spec = SweepSpec::quick(centre(), None, 20.0).unwrap();
-    spec.cases = vec![Case::new(Figure::Lemniscate, 0.0, 1, 12.0).unwrap()];
+    spec.cases = vec![Case::new(Figure::Lemniscate, 0.0, 1, 13.0).unwrap()];
     assert!(
-        Case::new(Figure::Lemniscate, 0.1, 1, 12.0).is_err(),
+        Case::new(Figure::Lemniscate, 0.1, 1, 13.0).is_err(),
         "pick before take-off ends"
+    );
+    assert!(
+        Case::new(Figure::Lemniscate, 0.0, 1, 12.0).is_err(),
+        "no room to ramp up and down and rest"
     );
     spec.grid.m_min = vec![0.65, 0.9];
     spec.grid.m_max = vec![1.1, 1.5];

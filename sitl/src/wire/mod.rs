@@ -163,7 +163,8 @@ pub struct WireFlight {
 /// The scenario as a mission starting at `start` (the vehicle on the ground).
 pub fn mission_for(scenario: &Scenario, start: &Vector3<f64>) -> MissionFile {
     let up = scenario.takeoff.duration_s;
-    let figure_s = (scenario.duration_s - up).max(0.1);
+    // The figure, then a hover at rest until the scenario's end (`Scenario::end_hold_s`).
+    let figure_s = scenario.figure_s().max(0.1);
     let leg = match &scenario.figure {
         FigureSpec::Hover => LegSpec::Hover {
             duration_s: figure_s,
@@ -189,6 +190,17 @@ pub fn mission_for(scenario: &Scenario, start: &Vector3<f64>) -> MissionFile {
             segment_s: segment_s.clone(),
         },
     };
+    // Then hover at rest (at least `end_hold_s`; a minimum-snap figure that ends before
+    // the scenario does holds until its end) before the mission lands.
+    let leg_s = match &leg {
+        LegSpec::Hover { duration_s } | LegSpec::Lemniscate { duration_s, .. } => *duration_s,
+        LegSpec::Minsnap { segment_s, .. } => segment_s.iter().sum(),
+    };
+    let hold_s = scenario.end_hold_s.max(scenario.duration_s - up - leg_s);
+    let mut trajectory = vec![leg];
+    if hold_s > 1e-9 {
+        trajectory.push(LegSpec::Hover { duration_s: hold_s });
+    }
     let n = (scenario.duration_s * 20.0).ceil() as usize;
     let arm = (0..=n)
         .map(|i| {
@@ -210,7 +222,7 @@ pub fn mission_for(scenario: &Scenario, start: &Vector3<f64>) -> MissionFile {
             duration_s: up,
             yaw_rad: 0.0,
         },
-        trajectory: vec![leg],
+        trajectory,
         arm,
     }
 }

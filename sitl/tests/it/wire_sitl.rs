@@ -176,3 +176,55 @@ fn given_a_geofence_below_the_hover_height_in_wire_mode_then_land_goes_out_over_
     assert!(said("disarmed: mission done"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The built-in lemniscate ends at rest: the figure ramps down and the vehicle hovers for
+/// `end_hold_s` before the mission lands, and the autopilot's LAND (which began with a fresh
+/// vision pose) holds the horizontal position all the way down, as PX4's does with a local
+/// position. Before: it landed from ≈ 0.45 m/s and drifted ≈ 1 m in the descent.
+#[test]
+fn given_the_paper_lemniscate_then_it_comes_to_rest_and_lands_where_it_stopped() {
+    let s = Scenario::load("paper-lemniscate").unwrap();
+    let dir = log_dir("land-hold");
+    let f = wire::run(
+        &s,
+        &Config::default(),
+        &WireOptions {
+            log_dir: dir.clone(),
+            ..WireOptions::default()
+        },
+    )
+    .unwrap();
+    assert!(f.card.failsafes.is_empty(), "{:?}", f.card.failsafes);
+    assert!(!f.card.crashed);
+    let t_land = f.report.flying_from_s.unwrap() + s.duration_s;
+    let at = |t: f64| {
+        f.truth
+            .iter()
+            .find(|r| r.t_s >= t)
+            .unwrap_or_else(|| panic!("no truth at {t} s"))
+    };
+    // At rest when the mission hands over to LAND: speed over the last 0.5 s of the hold.
+    let (a, b) = (at(t_land - 0.5), at(t_land));
+    let speed = (b.pos_w_m - a.pos_w_m).norm() / (b.t_s - a.t_s);
+    assert!(speed < 0.05, "{speed:.3} m/s when the landing began");
+    let start = b.pos_w_m;
+    let drift = f
+        .truth
+        .iter()
+        .filter(|r| r.t_s >= t_land)
+        .map(|r| (r.pos_w_m - start).xy().norm())
+        .fold(0.0, f64::max);
+    let ground = f.truth[0].pos_w_m.z;
+    let last = f.truth.last().unwrap();
+    eprintln!(
+        "at LAND {speed:.4} m/s; horizontal drift in the descent {drift:.4} m; touchdown {:?}",
+        f.touchdown
+    );
+    assert!(drift < 0.05, "drifted {drift:.3} m while landing");
+    assert!(
+        (last.pos_w_m.z - ground).abs() < 0.05,
+        "ended at z {}",
+        last.pos_w_m.z
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

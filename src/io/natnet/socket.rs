@@ -18,6 +18,12 @@
 //! not believed — the read time stands in, exactly as without kernel stamps — and the
 //! datagram is flagged ([`Datagram::stamp_implausible`]) for the caller to count.
 //!
+//! Linux switches arrival stamping on lazily: when the first socket on the host asks for
+//! stamps, the switch is queued on a kernel work queue, and until it has run, a datagram is
+//! stamped when it is read (queue delay ≈ 0). That affects at most the first milliseconds
+//! after the client opens (whatever they left queued, the start-up flush throws away), never
+//! a flight.
+//!
 //! Reads never block (`MSG_DONTWAIT`); waiting is [`wait_readable`] (`poll(2)` on every
 //! socket at once), so a client can drain all its sockets without a timeout per datagram.
 
@@ -432,12 +438,20 @@ mod tests {
     fn given_a_datagram_left_queued_then_its_queue_delay_is_how_long_it_waited() {
         let (tx, mut rx) = pair();
         assert_eq!(rx.arrival_source(), ArrivalSource::Kernel);
+        // Linux turns arrival stamping on lazily: the first socket on the host that asks
+        // for stamps schedules the switch on a work queue, and until it has run a datagram
+        // is stamped when it is read. Let it run (a loaded machine delayed it past the
+        // 30 ms below once) before judging what a stamp measures.
+        let mut buf = [0u8; 64];
+        tx.send(b"warm-up").unwrap();
+        assert!(wait_readable(&[&rx], Duration::from_secs(1)).unwrap());
+        assert!(rx.try_recv(&mut buf).unwrap().is_some());
+        std::thread::sleep(Duration::from_millis(200));
         tx.send(b"first").unwrap();
         assert!(wait_readable(&[&rx], Duration::from_secs(1)).unwrap());
         let queued = rx.queued_bytes().unwrap();
         assert!(queued >= 5, "{queued} bytes queued");
         std::thread::sleep(Duration::from_millis(30));
-        let mut buf = [0u8; 64];
         let d = rx.try_recv(&mut buf).unwrap().unwrap();
         assert_eq!(&buf[..d.len], b"first");
         assert_eq!(d.src, tx.local_addr().unwrap());
