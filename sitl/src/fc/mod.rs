@@ -224,6 +224,8 @@ struct Observed {
     params: Params,
     datagrams: u64,
     frames_undecodable: u64,
+    /// ODOMETRY frames of an estimator type the firmware does not fuse (PX4: MOCAP).
+    vision_not_fused: u64,
     security: FcSecurityCounts,
     peer: Option<SocketAddr>,
     /// SET_ATTITUDE_TARGET messages addressed to us (what [`FlightController::wait_for_setpoint`]
@@ -324,6 +326,7 @@ impl FlightController {
                 params,
                 datagrams: 0,
                 frames_undecodable: 0,
+                vision_not_fused: 0,
                 security: FcSecurityCounts::default(),
                 peer: cfg.peer,
                 setpoints_rx: 0,
@@ -529,6 +532,11 @@ impl FlightController {
     pub fn datagram_counts(&self) -> (u64, u64) {
         let o = lock(&self.shared.obs);
         (o.datagrams, o.frames_undecodable)
+    }
+
+    /// Vision frames received but not fused (PX4: ODOMETRY with a MOCAP estimator type).
+    pub fn vision_not_fused(&self) -> u64 {
+        lock(&self.shared.obs).vision_not_fused
     }
 }
 
@@ -891,7 +899,22 @@ impl Emulator {
                 }
             }
             MavMessage::ODOMETRY(o) if self.companion_input_ok(from_sys, from_comp) => {
-                self.on_vision(now, o.time_usec, Vector3::new(o.x, o.y, o.z).cast());
+                // PX4 fuses ODOMETRY as external vision only for these estimator types; a
+                // MOCAP one goes to a topic EKF2 never reads.
+                use ::mavlink::dialects::ardupilotmega::MavEstimatorType as E;
+                let fused = self.cfg.personality != Personality::Px4
+                    || matches!(
+                        o.estimator_type,
+                        E::MAV_ESTIMATOR_TYPE_UNKNOWN
+                            | E::MAV_ESTIMATOR_TYPE_NAIVE
+                            | E::MAV_ESTIMATOR_TYPE_VISION
+                            | E::MAV_ESTIMATOR_TYPE_VIO
+                    );
+                if fused {
+                    self.on_vision(now, o.time_usec, Vector3::new(o.x, o.y, o.z).cast());
+                } else {
+                    lock(&self.shared.obs).vision_not_fused += 1;
+                }
             }
             MavMessage::VISION_POSITION_ESTIMATE(v)
                 if self.companion_input_ok(from_sys, from_comp) =>

@@ -579,3 +579,50 @@ fn gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed_once() {
         assert!(stats.to_gcs > 0 && stats.from_gcs >= 1);
     }
 }
+
+/// PX4 fuses ODOMETRY as external vision only for the UNKNOWN, NAIVE, VISION and VIO
+/// estimator types (its receiver routes MOCAP to a topic EKF2 never reads). The companion's
+/// vision is fused; a MOCAP-typed frame is counted and leaves the vehicle without a position,
+/// so arming is refused. Found flying real PX4: the companion had sent MOCAP.
+#[test]
+fn px4_fuses_vision_odometry_and_ignores_mocap_typed_odometry() {
+    use mavlink::dialects::ardupilotmega::{MavEstimatorType, ODOMETRY_DATA};
+    let fc = spawn_fc(fc_cfg(Personality::Px4));
+    let link = link_to(&fc, AutopilotProfile::Px4);
+    link.wait_for_autopilot(T).unwrap();
+    link.request_streams().unwrap();
+
+    // A MOCAP-typed ODOMETRY, as the companion used to send it.
+    let pose = VisionPose {
+        capture: osprey::time::Clock::now(link.options().clock.as_ref()),
+        pos_w_m: Vector3::new(0.1, 0.2, 0.3),
+        q_w_flu: UnitQuaternion::identity(),
+        pos_var_m2: 1e-4,
+        att_var_rad2: 1e-3,
+        reset_counter: 0,
+        quality_pct: 100,
+    };
+    let mocap = ODOMETRY_DATA {
+        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP,
+        ..setpoint::odometry(&pose).unwrap()
+    };
+    for _ in 0..5 {
+        link.send(&MavMessage::ODOMETRY(mocap.clone())).unwrap();
+    }
+    wait_until("five MOCAP frames counted as not fused", || {
+        fc.vision_not_fused() == 5
+    });
+    assert!(link.arm().is_err(), "armed without a fused vision pose");
+    assert!(link.telemetry().local_position.is_none());
+
+    // What the companion sends: fused, and it may arm.
+    assert_eq!(
+        setpoint::odometry(&pose).unwrap().estimator_type,
+        MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION
+    );
+    vision(&link, Vector3::new(0.1, 0.2, 0.3));
+    wait_until("the vision pose reported back", || {
+        link.telemetry().local_position.is_some()
+    });
+    assert_eq!(fc.vision_not_fused(), 5);
+}

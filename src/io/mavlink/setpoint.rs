@@ -149,7 +149,12 @@ pub fn odometry(v: &VisionPose) -> Result<ODOMETRY_DATA, SetpointError> {
         frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
         child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
         reset_counter: v.reset_counter,
-        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP,
+        // VISION, not MOCAP: PX4's receiver publishes MOCAP odometry to
+        // `vehicle_mocap_odometry`, which EKF2 never reads; only UNKNOWN, NAIVE, VISION
+        // and VIO reach `vehicle_visual_odometry`, the EKF's external-vision input (PX4
+        // main, mavlink_receiver.cpp handle_message_odometry). Flown against real PX4:
+        // with MOCAP the EKF had no position and arming was denied.
+        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
         quality: v.quality_pct,
     })
 }
