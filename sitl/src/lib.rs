@@ -12,6 +12,8 @@
 //!   come from the plant ([`motive::PlantSource`]).
 //! * [`fc`] — an emulated flight controller (PX4 / ArduPilot personalities) on MAVLink 2 over UDP,
 //!   flying the plant through the inner loop ([`fc::plant_vehicle::PlantVehicle`]).
+//! * [`firmware`] — real PX4 SITL firmware as the world's autopilot (its simulator protocol,
+//!   lockstep), flying the same plant.
 //! * [`servo`] — an emulated Dynamixel XH430 bus speaking Protocol 2.0 on a pseudo-terminal.
 //! * [`computed_torque`] — the coupled computed-torque baseline of Table I (full M, C, G per tick).
 //! * [`coupling`] — the servo bus driving the plant's joints ([`coupling::ServoJoints`]) and
@@ -27,6 +29,7 @@ pub mod computed_torque;
 pub mod coupling;
 pub mod fast;
 pub mod fc;
+pub mod firmware;
 pub mod host;
 pub mod inner;
 pub mod motive;

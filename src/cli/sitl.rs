@@ -79,8 +79,9 @@ pub struct SitlArgs {
     pub starve: Option<osprey_sitl::starve::Starve>,
     /// Wire mode: the autopilot flown. `px4` or `ardupilot`: the emulator's personality
     /// (default: the config's `autopilot.profile`); the companion's profile follows it, so
-    /// the same config and mission fly either.
-    #[arg(long, value_name = "px4|ardupilot")]
+    /// the same config and mission fly either. `px4-sitl:PATH`: real PX4 SITL firmware
+    /// (PATH to its `bin/px4`, see sitl/firmware/README.md) flying the same plant, lockstep.
+    #[arg(long, value_name = "px4|ardupilot|px4-sitl:PATH")]
     pub autopilot: Option<String>,
     /// List the built-in scenarios and registered controllers, and exit.
     #[arg(long)]
@@ -246,15 +247,35 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(EXIT_USAGE));
     }
     let gains: GainSet = args.gains.parse().map_err(anyhow::Error::msg)?;
+    let mut firmware = None;
     let personality = match args.autopilot.as_deref() {
         None => None,
         Some("px4") => Some(Personality::Px4),
         Some("ardupilot") => Some(Personality::Ardupilot),
+        Some(other) if other.contains(':') => match other.parse() {
+            Ok(spec) => {
+                firmware = Some(spec);
+                None
+            }
+            Err(e) => {
+                eprintln!("error: --autopilot {e}");
+                return Ok(ExitCode::from(EXIT_USAGE));
+            }
+        },
         Some(other) => {
-            eprintln!("error: --autopilot {other:?}: expected px4 or ardupilot");
+            eprintln!(
+                "error: --autopilot {other:?}: expected px4, ardupilot (the emulator) or \
+                 px4-sitl:PATH (real PX4 SITL)"
+            );
             return Ok(ExitCode::from(EXIT_USAGE));
         }
     };
+    if firmware.is_some() && args.realtime {
+        eprintln!(
+            "error: --autopilot px4-sitl flies lockstep (PX4's clock is the simulator's): drop --realtime"
+        );
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
     let scenario = match Scenario::load(&args.scenario) {
         Ok(s) => s,
         Err(e) => {
@@ -282,6 +303,7 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
         start_delay: std::time::Duration::from_secs_f64(args.start_delay_s.unwrap_or(0.0).max(0.0)),
         starve: args.starve,
         personality,
+        firmware,
         ..WireOptions::default()
     };
     if !args.realtime && (args.starve.is_some() || args.start_delay_s.is_some()) {

@@ -57,7 +57,10 @@ impl World {
                     }
                     for a in asks.try_iter() {
                         match a {
-                            Ask::SilenceLink => world.flight_controller().set_link_silent(true),
+                            Ask::SilenceLink => world
+                                .flight_controller()
+                                .expect("the emulator")
+                                .set_link_silent(true),
                         }
                     }
                     let t = world.truth();

@@ -334,15 +334,25 @@ impl PlantVehicle {
                 Some(self.vertical(vz, grounded, h))
             }
             ThrustCommand::Descend => Some(self.vertical(-self.cfg.land_speed_m_s, grounded, h)),
+            ThrustCommand::Motors(_) => None,
         };
-        let motors = match thrust_norm {
-            None => {
+        let motors = match (thrust_norm, cmd.thrust) {
+            (_, ThrustCommand::Motors(m)) => {
+                self.target = None;
+                if m.iter().all(|w| w.is_finite()) {
+                    m
+                } else {
+                    self.stats.inner_errors += 1;
+                    self.motors_rad_s
+                }
+            }
+            (None, _) => {
                 self.inner.reset();
                 self.vz_integ_m_s2 = 0.0;
                 self.target = None;
                 [0.0; 4]
             }
-            Some(u) => {
+            (Some(u), _) => {
                 let s = self.plant.state();
                 let meas = Measured {
                     att_w_flu: s.att_bw,

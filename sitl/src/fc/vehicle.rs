@@ -16,6 +16,10 @@ pub enum ThrustCommand {
     Descend,
     /// Motors at idle (disarmed).
     Idle,
+    /// Motor speeds straight from a real autopilot's mixer (rad/s, in the plant's rotor
+    /// order): the firmware runs its own attitude loop and allocation; the emulated inner
+    /// loop is bypassed.
+    Motors([f64; 4]),
 }
 
 /// What the flight controller's inner loop is asked to do.

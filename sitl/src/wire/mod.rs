@@ -92,6 +92,9 @@ pub struct WireOptions {
     /// Which firmware the emulated autopilot is (`osprey sitl --autopilot px4|ardupilot`);
     /// the companion's `autopilot.profile` follows it. `None`: the config's profile.
     pub personality: Option<Personality>,
+    /// Real firmware instead of the emulator (`osprey sitl --autopilot px4-sitl:PATH`);
+    /// its run directory goes beside the flight log.
+    pub firmware: Option<crate::firmware::FirmwareSpec>,
 }
 
 impl Default for WireOptions {
@@ -113,6 +116,7 @@ impl Default for WireOptions {
             start_delay: Duration::ZERO,
             starve: None,
             personality: None,
+            firmware: None,
         }
     }
 }
@@ -256,8 +260,23 @@ pub fn run(
         AutopilotProfile::Px4 => Personality::Px4,
         AutopilotProfile::Ardupilot => Personality::Ardupilot,
     });
+    let personality = if opts.firmware.is_some() {
+        Personality::Px4
+    } else {
+        personality
+    };
     let mut wc = WorldConfig::new(scenario.clone());
     wc.personality = personality;
+    if let Some(spec) = &opts.firmware {
+        let stamp = osprey::log::writer::unix_now_ns();
+        wc.firmware = Some(crate::world::FirmwareWorld {
+            spec: spec.clone(),
+            run_dir: opts
+                .log_dir
+                .join(format!("{}-{}-{stamp}", spec.name(), scenario.name)),
+            params: Vec::new(),
+        });
+    }
     wc.seed = opts.seed;
     wc.pacing = opts.pacing;
     wc.servo_mounts = WorldConfig::mounts_from(&cfg.arm);
@@ -614,9 +633,10 @@ pub fn score_setup(scenario: &Scenario, opts: &WireOptions, autopilot: Personali
         controller: name,
         gains,
         attitude: scenario.autopilot.attitude.name().to_string(),
-        autopilot: match autopilot {
-            Personality::Px4 => "emulated-px4",
-            Personality::Ardupilot => "emulated-ardupilot",
+        autopilot: match (&opts.firmware, autopilot) {
+            (Some(f), _) => f.name(),
+            (None, Personality::Px4) => "emulated-px4",
+            (None, Personality::Ardupilot) => "emulated-ardupilot",
         }
         .into(),
         mode: Mode::Wire,

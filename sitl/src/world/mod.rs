@@ -87,6 +87,7 @@
 //! frame's SET_ATTITUDE_TARGET is deterministic (`sitl/tests/it/world_lockstep.rs` checks this,
 //! and finds two runs bit-identical).
 
+mod autopilot;
 pub mod faults;
 
 use std::collections::VecDeque;
@@ -111,6 +112,7 @@ use crate::motive::{Body, MotiveConfig, MotiveServer, ObjectBody, PlantBodies, S
 use crate::motive::{MotiveStats, Transport};
 use crate::plant::{Contact, EnvironmentParams, PayloadParams, Plant, PlantState};
 use crate::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics, PtyError};
+use autopilot::Autopilot;
 use faults::{FaultSchedule, FaultState};
 
 /// How steps are paced.
@@ -160,6 +162,19 @@ pub struct WorldConfig {
     /// out (after the wall-clock wait), so a companion reading it between frames sees the
     /// world's time within one mocap period, however late it reads.
     pub publish_clock: Option<osprey::time::SimClock>,
+    /// Fly real firmware instead of the emulator (`personality`, `fc_params` and
+    /// `fc_signing` then do not apply; the firmware's own parameters do).
+    pub firmware: Option<FirmwareWorld>,
+}
+
+/// Real firmware as the world's autopilot.
+#[derive(Debug, Clone)]
+pub struct FirmwareWorld {
+    pub spec: crate::firmware::FirmwareSpec,
+    /// The firmware's working directory and console log.
+    pub run_dir: PathBuf,
+    /// Firmware parameters over Osprey's.
+    pub params: Vec<(String, f64)>,
 }
 
 impl WorldConfig {
@@ -183,6 +198,7 @@ impl WorldConfig {
             fc_signing: None,
             mocap_duplicates: false,
             publish_clock: None,
+            firmware: None,
         }
     }
 
@@ -222,6 +238,8 @@ pub enum WorldError {
     Advance(#[from] AdvanceError),
     #[error("payload event at {t_s} s: {message}")]
     Payload { t_s: f64, message: String },
+    #[error(transparent)]
+    Firmware(crate::firmware::FirmwareError),
 }
 
 fn io(what: &'static str) -> impl FnOnce(std::io::Error) -> WorldError {
@@ -314,7 +332,7 @@ pub struct Truth {
 
 /// The world; dropping it stops every thread and closes the sockets and the pty.
 pub struct SimWorld {
-    fc: FlightController,
+    fc: Autopilot,
     motive: Arc<Mutex<MotiveServer>>,
     motive_stop: Arc<AtomicBool>,
     motive_thread: Option<JoinHandle<()>>,
@@ -398,8 +416,23 @@ impl SimWorld {
         for (n, v) in &cfg.fc_params {
             fcfg = fcfg.with_param(n, *v);
         }
-        let fc = FlightController::spawn_simulated(fcfg, Box::new(vehicle))
-            .map_err(io("start the emulated autopilot"))?;
+        let fc = match &cfg.firmware {
+            None => Autopilot::Emulated(
+                FlightController::spawn_simulated(fcfg, Box::new(vehicle))
+                    .map_err(io("start the emulated autopilot"))?,
+            ),
+            Some(fw) => match &fw.spec {
+                crate::firmware::FirmwareSpec::Px4Sitl(bin) => {
+                    let mut o =
+                        crate::firmware::px4::Px4Options::new(bin.clone(), fw.run_dir.clone());
+                    o.params = fw.params.clone();
+                    o.seed = seed;
+                    Autopilot::Px4(Box::new(crate::firmware::px4::Px4Sitl::launch(
+                        &o, vehicle,
+                    )?))
+                }
+            },
+        };
 
         // Motive, unicast on an ephemeral command port; frames are sent by the stepper.
         let m = &sc.mocap;
@@ -462,7 +495,10 @@ impl SimWorld {
                 .map_err(io("start the Motive command thread"))?
         };
 
-        let mavlink_addr = fc.local_addr();
+        let mavlink_addr = match &fc {
+            Autopilot::Emulated(e) => e.local_addr(),
+            Autopilot::Px4(p) => p.companion_addr(),
+        };
         let mocap = MocapConfig {
             server_addr: Ipv4Addr::LOCALHOST,
             local_addr: Ipv4Addr::LOCALHOST,
@@ -648,11 +684,7 @@ impl SimWorld {
             };
             c.system_latency_s = self.latency_s + self.delay_frames() as f64 / self.rate_hz;
         }
-        self.fc.set_link_silent(st.link_silent);
-        self.fc.set_refuse_mode_changes(st.refuse_mode_changes);
-        self.fc.set_heartbeat_silent(st.heartbeat_silent);
-        self.fc.set_refuse_land(st.refuse_land);
-        self.fc.set_ignore_land(st.ignore_land);
+        self.fc.apply_faults(&st)?;
         {
             let mut bus = self.servo.bus();
             for id in st.servos_silent.union(&old.servos_silent) {
@@ -668,7 +700,7 @@ impl SimWorld {
         }
         let wind = Vector3::from(st.wind_w_m_s);
         let scale = st.thrust_scale;
-        self.fc.with_vehicle_as(|v: &mut PlantVehicle| {
+        self.fc.with_vehicle_mut(|v: &mut PlantVehicle| {
             v.plant_mut().set_wind_extra_w_m_s(wind);
             v.plant_mut().set_rotor_thrust_scale(scale);
         });
@@ -720,7 +752,7 @@ impl SimWorld {
         let mut out = Vec::new();
         let bodies = &self.bodies;
         self.fc
-            .with_vehicle_as(|v: &mut PlantVehicle| bodies.poses(v.plant(), &mut out));
+            .with_vehicle(|v: &PlantVehicle| bodies.poses(v.plant(), &mut out));
         self.history.push_back((self.next_exposure, out));
         self.next_exposure += 1;
     }
@@ -732,7 +764,7 @@ impl SimWorld {
         self.next_event += 1;
         let r = self
             .fc
-            .with_vehicle_as(|v: &mut PlantVehicle| match ev.action {
+            .with_vehicle_mut(|v: &mut PlantVehicle| match ev.action {
                 PayloadAction::Pick => {
                     let side = 0.05f64;
                     let p = PayloadParams {
@@ -764,7 +796,10 @@ impl SimWorld {
     /// that was not sent ([`Frame::sent`], the scenario's `drop_prob`): nothing will answer.
     pub fn wait_for_answer(&mut self, bound: Duration) -> Answer {
         let started = Instant::now();
-        let got = self.fc.wait_for_setpoint(self.setpoints_at_publish, bound);
+        let got = self
+            .fc
+            .wait_for_setpoint(self.setpoints_at_publish, bound)
+            .unwrap_or(false);
         self.stats.wait_wall_s += started.elapsed().as_secs_f64();
         if got {
             self.stats.answered += 1;
@@ -778,7 +813,7 @@ impl SimWorld {
     /// Attach a payload at the end effector now (beyond the scenario's events).
     pub fn attach_payload(&mut self, payload: &PayloadParams) -> Result<(), WorldError> {
         let t_s = self.time_s();
-        match self.fc.with_vehicle_as(|v: &mut PlantVehicle| {
+        match self.fc.with_vehicle_mut(|v: &mut PlantVehicle| {
             v.plant_mut()
                 .attach_payload(payload, &Vector3::zeros(), &Vector3::zeros())
         }) {
@@ -793,7 +828,7 @@ impl SimWorld {
     /// Let the payload go now; whether one was held.
     pub fn release_payload(&mut self) -> bool {
         self.fc
-            .with_vehicle_as(|v: &mut PlantVehicle| v.plant_mut().release_payload().is_some())
+            .with_vehicle_mut(|v: &mut PlantVehicle| v.plant_mut().release_payload().is_some())
             .unwrap_or(false)
     }
 
@@ -803,7 +838,7 @@ impl SimWorld {
         let custom_mode = self.fc.custom_mode();
         let t_s = self.fc.time_s();
         self.fc
-            .with_vehicle_as(|v: &mut PlantVehicle| {
+            .with_vehicle(|v: &PlantVehicle| {
                 let p = v.plant();
                 let state = *p.state();
                 Truth {
@@ -826,7 +861,7 @@ impl SimWorld {
 
     /// Run `f` on the plant (read-only truth beyond [`Truth`]).
     pub fn with_plant<R>(&self, f: impl FnOnce(&Plant) -> R) -> Option<R> {
-        self.fc.with_vehicle_as(|v: &mut PlantVehicle| f(v.plant()))
+        self.fc.with_vehicle(|v: &PlantVehicle| f(v.plant()))
     }
 
     /// The autopilot's failsafes so far.
@@ -834,9 +869,18 @@ impl SimWorld {
         self.fc.failsafes()
     }
 
-    /// The emulated autopilot (what it received, its mode, parameters).
-    pub fn flight_controller(&self) -> &FlightController {
-        &self.fc
+    /// The emulated autopilot (what it received, its mode, parameters); `None` when the
+    /// world flies real firmware.
+    pub fn flight_controller(&self) -> Option<&FlightController> {
+        self.fc.emulated()
+    }
+
+    /// The real firmware's run directory (its console log, its own flight log), if any.
+    pub fn firmware_run_dir(&self) -> Option<&std::path::Path> {
+        match &self.fc {
+            Autopilot::Emulated(_) => None,
+            Autopilot::Px4(p) => Some(p.run_dir()),
+        }
     }
 
     /// The emulated servo bus (fault injection, its statistics).

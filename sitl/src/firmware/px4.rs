@@ -1,0 +1,595 @@
+//! Real PX4 SITL firmware as the world's autopilot, through PX4's `simulator_mavlink`
+//! interface, lockstep.
+//!
+//! ```text
+//!  plant ──sensors──▶ HIL_SENSOR (TCP 4560+i, every 4 ms of world time) ──▶ PX4 (bin/px4)
+//!  plant ◀─ω = u·ω_max── HIL_ACTUATOR_CONTROLS (u 0..1 per motor, PX4 motor order) ◀─┘
+//!  companion ◀──UDP MAVLink──▶ Relay ◀──▶ PX4's offboard link (14580+i; it sends to 14540+i)
+//! ```
+//!
+//! PX4 runs in lockstep: its clock is the `time_usec` of the last HIL_SENSOR, and it answers
+//! each one with HIL_ACTUATOR_CONTROLS once its controllers have run on it; the world waits
+//! for that answer before it moves the plant on. The plant moves between the 4 ms sensor
+//! instants too (frames, payload events) on the last motor command.
+//!
+//! Airframe: `10016_none_iris` (PX4's quad for external simulators), its geometry replaced by
+//! the plant's through `PX4_PARAM_*` (PX4's startup script applies every such variable):
+//! `CA_ROTOR{0..3}_PX/PY/KM` are the plant's rotors 1..4 (the paper's "+": front, left, back,
+//! right; rotors 1 and 3 turn clockwise seen from above, `KM` < 0), so PX4's control `i`
+//! drives plant rotor `i + 1`. `THR_MDL_FAC` = 1: thrust is quadratic in the output (the
+//! plant's `F = k_F ω²` with `ω = u ω_max`), which PX4 then linearises — so the companion's
+//! normalised thrust means the same newtons as on the emulated autopilot (`4 k_F ω_max²`
+//! full scale). EKF2 fuses only the companion's vision (no GPS, baro or magnetometer).
+
+use std::io::Write;
+use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use ::mavlink::dialects::ardupilotmega::{
+    HIL_SENSOR_DATA, HIL_STATE_QUATERNION_DATA, HilSensorUpdatedFlags, MavMessage, MavModeFlag,
+};
+use ::mavlink::{MavHeader, MavlinkReader, Message};
+
+use super::FirmwareError;
+use super::proxy::Relay;
+use super::sensors::{SensorNoise, Sensors};
+use crate::fc::plant_vehicle::PlantVehicle;
+use crate::fc::vehicle::{ThrustCommand, Vehicle, VehicleCommand};
+use crate::plant::PlantState;
+
+/// PX4's sensor period in lockstep (the IMU rate of its Gazebo models), s.
+pub const HIL_STEP_S: f64 = 0.004;
+/// Instances tried for free ports (4560 + i, 14540 + i).
+const INSTANCES: u32 = 32;
+/// The wait for an answer before PX4 has given its first one.
+const FIRST_ANSWER_POLL: Duration = Duration::from_millis(50);
+
+/// How to start PX4.
+#[derive(Debug, Clone)]
+pub struct Px4Options {
+    /// `build/px4_sitl_default/bin/px4`.
+    pub bin: PathBuf,
+    /// PX4's working directory (its parameters, logs); its console output goes to
+    /// `px4.log` there.
+    pub run_dir: PathBuf,
+    /// Parameters over the airframe's (after Osprey's own, so they win).
+    pub params: Vec<(String, f64)>,
+    pub seed: u64,
+    /// How long PX4 may take to boot and connect to the simulator (wall).
+    pub connect_timeout: Duration,
+    /// How long one lockstep answer may take (wall) before the world steps on without it.
+    pub answer_timeout: Duration,
+}
+
+impl Px4Options {
+    pub fn new(bin: PathBuf, run_dir: PathBuf) -> Self {
+        Self {
+            bin,
+            run_dir,
+            params: Vec::new(),
+            seed: 1,
+            connect_timeout: Duration::from_secs(60),
+            answer_timeout: Duration::from_secs(2),
+        }
+    }
+}
+
+/// Counters of the lockstep exchange.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Px4Stats {
+    pub hil_steps: u64,
+    /// Sensor messages PX4 did not answer within `answer_timeout` (the world stepped on).
+    pub unanswered: u64,
+    /// Steps the world took while the companion had not answered a frame (it was waiting
+    /// on PX4, whose threads run on the simulated clock).
+    pub keepalive_steps: u64,
+    pub actuator_msgs: u64,
+    /// Wall time spent waiting for PX4's answers, s.
+    pub wait_wall_s: f64,
+}
+
+/// The parameters that make PX4's `none_iris` the plant's vehicle under mocap, given the
+/// plant's rotor arm `d` (m) and moment ratio `k_M / k_F` (m).
+pub fn vehicle_params(arm_m: f64, km_ratio_m: f64) -> Vec<(String, f64)> {
+    let mut p: Vec<(String, f64)> = vec![
+        // Vision only: EV position, velocity, yaw and height; no GPS, baro, magnetometer.
+        ("EKF2_EV_CTRL".into(), 15.0),
+        ("EKF2_HGT_REF".into(), 3.0),
+        ("EKF2_GPS_CTRL".into(), 0.0),
+        ("EKF2_BARO_CTRL".into(), 0.0),
+        ("EKF2_MAG_TYPE".into(), 5.0),
+        ("SYS_HAS_MAG".into(), 0.0),
+        ("SYS_HAS_GPS".into(), 0.0),
+        ("THR_MDL_FAC".into(), 1.0),
+        ("CA_ROTOR_COUNT".into(), 4.0),
+    ];
+    // Plant rotors 1..4 at +x, +y, −x, −y (FLU) = FRD (d, 0), (0, −d), (−d, 0), (0, d);
+    // 1 and 3 clockwise from above (reaction torque yaws the body left: KM < 0 in PX4's
+    // convention, where KM > 0 is a counter-clockwise rotor).
+    let rotors = [
+        (arm_m, 0.0, -km_ratio_m),
+        (0.0, -arm_m, km_ratio_m),
+        (-arm_m, 0.0, -km_ratio_m),
+        (0.0, arm_m, km_ratio_m),
+    ];
+    for (i, (px, py, km)) in rotors.iter().enumerate() {
+        p.push((format!("CA_ROTOR{i}_PX"), *px));
+        p.push((format!("CA_ROTOR{i}_PY"), *py));
+        p.push((format!("CA_ROTOR{i}_KM"), *km));
+    }
+    p
+}
+
+/// The simulator end of PX4's lockstep link: sensor messages out, motor outputs in.
+/// Movable, so that an idle thread can keep PX4's clock running while the companion
+/// connects.
+struct HilLink {
+    reader: MavlinkReader<TcpStream>,
+    writer: TcpStream,
+    sensors: Sensors,
+    seq: u8,
+    omega_max: f64,
+    answer_timeout: Duration,
+    motors_rad_s: [f64; 4],
+    stats: Px4Stats,
+    run_dir: PathBuf,
+}
+
+/// The idle thread: PX4 stepped at the wall clock's pace on the plant at rest.
+struct Idle {
+    stop: Arc<AtomicBool>,
+    handle: JoinHandle<Result<(HilLink, f64), FirmwareError>>,
+}
+
+/// PX4 running, connected, and the plant it flies.
+pub struct Px4Sitl {
+    child: Option<Child>,
+    instance: u32,
+    link: Option<HilLink>,
+    idle: Option<Idle>,
+    /// PX4's clock at the world's t = 0 (the idle time before the first step), s.
+    offset_s: f64,
+    relay: Relay,
+    vehicle: PlantVehicle,
+    now_s: f64,
+    next_hil_s: f64,
+    stats: Px4Stats,
+    run_dir: PathBuf,
+}
+
+fn io(what: &'static str) -> impl FnOnce(std::io::Error) -> FirmwareError {
+    move |source| FirmwareError::Io { what, source }
+}
+
+/// The first instance whose simulator port and offboard port are both free.
+fn free_instance() -> Result<(u32, TcpListener, UdpSocket), FirmwareError> {
+    for i in 0..INSTANCES {
+        let Ok(tcp) = TcpListener::bind((Ipv4Addr::LOCALHOST, 4560 + i as u16)) else {
+            continue;
+        };
+        let Ok(udp) = UdpSocket::bind((Ipv4Addr::LOCALHOST, 14540 + i as u16)) else {
+            continue;
+        };
+        return Ok((i, tcp, udp));
+    }
+    Err(FirmwareError::Launch(format!(
+        "no free PX4 instance: TCP 4560..{} and UDP 14540..{} are all taken",
+        4560 + INSTANCES,
+        14540 + INSTANCES
+    )))
+}
+
+impl Px4Sitl {
+    /// Start PX4 on `vehicle`'s plant and wait until it is connected as the simulator's
+    /// client. The plant does not move until [`Px4Sitl::advance_to`].
+    pub fn launch(opts: &Px4Options, vehicle: PlantVehicle) -> Result<Self, FirmwareError> {
+        let bin = opts.bin.canonicalize().map_err(|e| {
+            FirmwareError::Launch(format!("PX4 binary {}: {e}", opts.bin.display()))
+        })?;
+        let etc = bin
+            .parent()
+            .and_then(Path::parent)
+            .map(|b| b.join("etc"))
+            .filter(|e| e.join("init.d-posix").is_dir())
+            .ok_or_else(|| {
+                FirmwareError::Launch(format!(
+                    "{}: no etc/init.d-posix beside bin/ (give the px4 of a \
+                     build/px4_sitl_default tree)",
+                    bin.display()
+                ))
+            })?;
+        std::fs::create_dir_all(&opts.run_dir).map_err(io("create PX4's run directory"))?;
+        let (instance, listener, offboard) = free_instance()?;
+        let log =
+            std::fs::File::create(opts.run_dir.join("px4.log")).map_err(io("create px4.log"))?;
+        let log2 = log.try_clone().map_err(io("px4.log"))?;
+        let p = vehicle.plant().params().rotors.clone();
+        let mut cmd = Command::new(&bin);
+        cmd.arg("-d")
+            .arg("-i")
+            .arg(instance.to_string())
+            .arg("-w")
+            .arg(&opts.run_dir)
+            .arg(&etc)
+            .env("PX4_SYS_AUTOSTART", "10016")
+            .env("PX4_SIM_MODEL", "none_iris")
+            .stdin(Stdio::null())
+            .stdout(log)
+            .stderr(log2);
+        for (name, value) in vehicle_params(p.arm_m, p.k_m / p.k_f)
+            .iter()
+            .chain(&opts.params)
+        {
+            cmd.env(format!("PX4_PARAM_{name}"), format!("{value}"));
+        }
+        let child = cmd
+            .spawn()
+            .map_err(|e| FirmwareError::Launch(format!("start {}: {e}", bin.display())))?;
+        let mut me_child = Some(child);
+        // PX4 connects to us (simulator_mavlink is the TCP client).
+        listener
+            .set_nonblocking(true)
+            .map_err(io("simulator listener"))?;
+        let deadline = Instant::now() + opts.connect_timeout;
+        let stream = loop {
+            match listener.accept() {
+                Ok((s, _)) => break s,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+                Err(e) => return Err(io("accept PX4's simulator connection")(e)),
+            }
+            if let Some(c) = me_child.as_mut()
+                && let Ok(Some(status)) = c.try_wait()
+            {
+                return Err(FirmwareError::Launch(format!(
+                    "PX4 exited ({status}) before connecting; see {}",
+                    opts.run_dir.join("px4.log").display()
+                )));
+            }
+            if Instant::now() > deadline {
+                if let Some(mut c) = me_child.take() {
+                    let _ = c.kill();
+                    let _ = c.wait();
+                }
+                return Err(FirmwareError::Launch(format!(
+                    "PX4 did not connect to the simulator port {} within {:?}; see {}",
+                    4560 + instance,
+                    opts.connect_timeout,
+                    opts.run_dir.join("px4.log").display()
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        stream
+            .set_nonblocking(false)
+            .map_err(io("simulator socket"))?;
+        stream.set_nodelay(true).map_err(io("simulator socket"))?;
+        // PX4 does not answer its first few sensor messages (its modules are still
+        // starting): short waits until it does, then the full bound.
+        stream
+            .set_read_timeout(Some(FIRST_ANSWER_POLL))
+            .map_err(io("simulator socket"))?;
+        let writer = stream.try_clone().map_err(io("simulator socket"))?;
+        let relay = Relay::start(
+            offboard,
+            SocketAddr::from((Ipv4Addr::LOCALHOST, 14580 + instance as u16)),
+        )
+        .map_err(io("start the MAVLink relay"))?;
+        let g = vehicle.plant().env().gravity_m_s2;
+        let link = HilLink {
+            reader: MavlinkReader::new(stream),
+            writer,
+            sensors: Sensors::new(SensorNoise::default(), opts.seed, g),
+            seq: 0,
+            omega_max: p.speed_max_rad_s,
+            answer_timeout: opts.answer_timeout,
+            motors_rad_s: [0.0; 4],
+            stats: Px4Stats::default(),
+            run_dir: opts.run_dir.clone(),
+        };
+        // Until the world's first step PX4 runs on the wall clock's pace with the vehicle at
+        // rest: it boots, and its MAVLink link answers the companion's handshake (in
+        // lockstep its threads wait on the simulator's time).
+        let at_rest = *vehicle.plant().state();
+        let stop = Arc::new(AtomicBool::new(false));
+        let handle = {
+            let stop = stop.clone();
+            std::thread::Builder::new()
+                .name("px4-idle".into())
+                .spawn(move || idle(link, at_rest, &stop))
+                .map_err(io("start PX4's idle stepper"))?
+        };
+        Ok(Self {
+            child: me_child,
+            instance,
+            link: None,
+            idle: Some(Idle { stop, handle }),
+            offset_s: 0.0,
+            relay,
+            vehicle,
+            now_s: 0.0,
+            next_hil_s: HIL_STEP_S,
+            stats: Px4Stats::default(),
+            run_dir: opts.run_dir.clone(),
+        })
+    }
+
+    /// End the idle phase: PX4's clock at that instant becomes the world's t = 0.
+    fn take_link(&mut self) -> Result<&mut HilLink, FirmwareError> {
+        if let Some(idle) = self.idle.take() {
+            idle.stop.store(true, Ordering::Release);
+            let (link, px4_t) = idle
+                .handle
+                .join()
+                .map_err(|_| FirmwareError::Exited("PX4's idle stepper panicked".into()))??;
+            self.offset_s = px4_t;
+            self.link = Some(link);
+        }
+        self.link
+            .as_mut()
+            .ok_or_else(|| FirmwareError::Exited("PX4's simulator link is gone".into()))
+    }
+
+    pub fn instance(&self) -> u32 {
+        self.instance
+    }
+
+    pub fn run_dir(&self) -> &Path {
+        &self.run_dir
+    }
+
+    /// Where the companion's MAVLink connects (`udpout:` this).
+    pub fn companion_addr(&self) -> SocketAddr {
+        self.relay.companion_addr()
+    }
+
+    pub fn relay(&self) -> &Relay {
+        &self.relay
+    }
+
+    pub fn stats(&self) -> &Px4Stats {
+        &self.stats
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.now_s
+    }
+
+    pub fn vehicle(&self) -> &PlantVehicle {
+        &self.vehicle
+    }
+
+    pub fn vehicle_mut(&mut self) -> &mut PlantVehicle {
+        &mut self.vehicle
+    }
+
+    /// Move the world to `to_s`: the plant on the last motor command, and a sensor
+    /// exchange with PX4 at every 4 ms instant on the way.
+    pub fn advance_to(&mut self, to_s: f64) -> Result<(), FirmwareError> {
+        if !(to_s.is_finite() && to_s + 1e-12 >= self.now_s) {
+            return Err(FirmwareError::Clock {
+                now_s: self.now_s,
+                to_s,
+            });
+        }
+        self.take_link()?;
+        while self.next_hil_s <= to_s + 1e-12 {
+            let t = self.next_hil_s;
+            self.step_plant_to(t);
+            let state = *self.vehicle.plant().state();
+            let offset = self.offset_s;
+            if let Some(link) = self.link.as_mut() {
+                link.exchange(t + offset, &state)?;
+                let keep = self.stats.keepalive_steps;
+                self.stats = Px4Stats {
+                    keepalive_steps: keep,
+                    ..link.stats.clone()
+                };
+            }
+            self.next_hil_s = t + HIL_STEP_S;
+        }
+        self.step_plant_to(to_s);
+        self.relay.set_time(self.now_s);
+        Ok(())
+    }
+
+    /// One sensor period on, with nobody's answer awaited (see the world's lockstep wait).
+    pub fn keepalive_step(&mut self) -> Result<(), FirmwareError> {
+        let to = self.next_hil_s;
+        self.advance_to(to)?;
+        self.stats.keepalive_steps += 1;
+        Ok(())
+    }
+
+    fn step_plant_to(&mut self, t: f64) {
+        let dt = t - self.now_s;
+        if dt > 1e-12 {
+            let cmd = VehicleCommand {
+                q_ned_frd: self.vehicle.attitude_ned_frd(),
+                thrust: ThrustCommand::Motors(self.motor_cmd_rad_s()),
+            };
+            self.vehicle.step(&cmd, dt);
+        }
+        self.now_s = self.now_s.max(t);
+    }
+
+    /// PX4's motor outputs as last applied, rad/s (plant order).
+    pub fn motor_cmd_rad_s(&self) -> [f64; 4] {
+        self.link.as_ref().map_or([0.0; 4], |l| l.motors_rad_s)
+    }
+}
+
+impl HilLink {
+    fn send(&mut self, msg: &MavMessage) -> Result<(), FirmwareError> {
+        let header = MavHeader {
+            system_id: 1,
+            component_id: 51,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        let mut out = Vec::with_capacity(128);
+        ::mavlink::write_v2_msg(&mut out, header, msg)
+            .map_err(|e| FirmwareError::Launch(format!("encode {}: {e}", msg.message_name())))?;
+        self.writer
+            .write_all(&out)
+            .map_err(io("send to PX4's simulator link"))
+    }
+
+    /// HIL_SENSOR at PX4 time `t` for the plant in `state`, then PX4's motor outputs.
+    fn exchange(&mut self, t: f64, state: &PlantState) -> Result<(), FirmwareError> {
+        let time_usec = (t * 1e6).round() as u64;
+        let s = self.sensors.sample(state, HIL_STEP_S);
+        let f = |x: f64| x as f32;
+        let sensor = HIL_SENSOR_DATA {
+            time_usec,
+            xacc: f(s.accel_frd_m_s2.x),
+            yacc: f(s.accel_frd_m_s2.y),
+            zacc: f(s.accel_frd_m_s2.z),
+            xgyro: f(s.gyro_frd_rad_s.x),
+            ygyro: f(s.gyro_frd_rad_s.y),
+            zgyro: f(s.gyro_frd_rad_s.z),
+            xmag: f(s.mag_frd_gauss.x),
+            ymag: f(s.mag_frd_gauss.y),
+            zmag: f(s.mag_frd_gauss.z),
+            abs_pressure: f(s.pressure_hpa),
+            diff_pressure: 0.0,
+            pressure_alt: f(s.pressure_alt_m),
+            temperature: f(s.temperature_c),
+            // Accelerometer, gyro, magnetometer, absolute pressure, pressure altitude and
+            // temperature (0x1BFF): no airspeed.
+            fields_updated: HilSensorUpdatedFlags::from_bits_truncate(0x1BFF),
+            id: 0,
+        };
+        self.send(&MavMessage::HIL_SENSOR(sensor))?;
+        // Ground truth, for PX4's own log (12.5 Hz).
+        if self.stats.hil_steps % 20 == 0 {
+            let st = *state;
+            let q = s.q_ned_frd.quaternion();
+            let v_ned = osprey::frames::ned_from_world(st.vel_w_m_s);
+            let rate = osprey::frames::rate_frd_from_flu(st.rate_b_rad_s);
+            let cm = |x: f64| (x * 100.0).clamp(-32767.0, 32767.0) as i16;
+            self.send(&MavMessage::HIL_STATE_QUATERNION(
+                HIL_STATE_QUATERNION_DATA {
+                    time_usec,
+                    attitude_quaternion: [f(q.w), f(q.i), f(q.j), f(q.k)],
+                    rollspeed: f(rate.x),
+                    pitchspeed: f(rate.y),
+                    yawspeed: f(rate.z),
+                    lat: 0,
+                    lon: 0,
+                    alt: ((super::sensors::ORIGIN_AMSL_M + st.pos_w_m.z) * 1000.0) as i32,
+                    vx: cm(v_ned.x),
+                    vy: cm(v_ned.y),
+                    vz: cm(v_ned.z),
+                    ind_airspeed: 0,
+                    true_airspeed: 0,
+                    xacc: 0,
+                    yacc: 0,
+                    zacc: 0,
+                },
+            ))?;
+        }
+        self.stats.hil_steps += 1;
+        // PX4 stamps its answer with the lockstep time it ran on: wait for this step's.
+        let started = Instant::now();
+        let answered = loop {
+            match self.reader.read_any_message::<MavMessage>() {
+                Ok((_, MavMessage::HIL_ACTUATOR_CONTROLS(a))) => {
+                    if self.stats.actuator_msgs == 0 {
+                        let _ = self
+                            .reader
+                            .get_ref()
+                            .set_read_timeout(Some(self.answer_timeout));
+                    }
+                    self.stats.actuator_msgs += 1;
+                    let armed = a.mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                    self.motors_rad_s = std::array::from_fn(|i| {
+                        let u = f64::from(a.controls[i]);
+                        if armed && u.is_finite() {
+                            u.clamp(0.0, 1.0) * self.omega_max
+                        } else {
+                            0.0
+                        }
+                    });
+                    if a.time_usec >= time_usec {
+                        break true;
+                    }
+                }
+                Ok(_) => {}
+                Err(::mavlink::error::MessageReadError::Io(e))
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    break false;
+                }
+                Err(::mavlink::error::MessageReadError::Io(e)) => {
+                    return Err(FirmwareError::Exited(format!(
+                        "PX4's simulator link closed ({e}); see {}",
+                        self.run_dir.join("px4.log").display()
+                    )));
+                }
+                Err(_) => {}
+            }
+            let bound = if self.stats.actuator_msgs == 0 {
+                FIRST_ANSWER_POLL
+            } else {
+                self.answer_timeout
+            };
+            if started.elapsed() > bound {
+                break false;
+            }
+        };
+        self.stats.wait_wall_s += started.elapsed().as_secs_f64();
+        if !answered {
+            self.stats.unanswered += 1;
+        }
+        Ok(())
+    }
+}
+
+/// Step PX4 on the plant at rest, one sensor message per 4 ms of wall time, until `stop`.
+/// Returns the link and PX4's clock then.
+fn idle(
+    mut link: HilLink,
+    at_rest: PlantState,
+    stop: &AtomicBool,
+) -> Result<(HilLink, f64), FirmwareError> {
+    let start = Instant::now();
+    let mut t = 0.0;
+    while !stop.load(Ordering::Acquire) {
+        t += HIL_STEP_S;
+        link.exchange(t, &at_rest)?;
+        let due = start + Duration::from_secs_f64(t);
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+    }
+    Ok((link, t))
+}
+
+impl Drop for Px4Sitl {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            // SIGTERM first: PX4 closes its log; then make sure.
+            unsafe {
+                libc::kill(c.id() as i32, libc::SIGTERM);
+            }
+            let deadline = Instant::now() + Duration::from_secs(3);
+            while Instant::now() < deadline {
+                if let Ok(Some(_)) = c.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
