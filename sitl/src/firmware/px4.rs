@@ -118,11 +118,21 @@ pub fn vehicle_params(arm_m: f64, km_ratio_m: f64) -> Vec<(String, f64)> {
         (0.0, arm_m, km_ratio_m),
     ];
     for (i, (px, py, km)) in rotors.iter().enumerate() {
-        p.push((format!("CA_ROTOR{i}_PX"), *px));
-        p.push((format!("CA_ROTOR{i}_PY"), *py));
+        p.push((format!("CA_ROTOR{i}_PX"), nonzero(*px)));
+        p.push((format!("CA_ROTOR{i}_PY"), nonzero(*py)));
         p.push((format!("CA_ROTOR{i}_KM"), *km));
     }
     p
+}
+
+/// PX4's startup script applies `PX4_PARAM_*` *before* the airframe's `param set-default`
+/// lines, and `param set` to a parameter's compiled default leaves it unmarked: the
+/// airframe then moves it. A rotor coordinate of exactly 0 (compiled default 0) was so
+/// replaced by the iris's 0.245 m — PX4 flew a geometry that was not there (constant
+/// unallocated pitch torque, a 5° estimator tilt error, 8 cm hover RMS). A micrometre is 0
+/// for the allocation and sticks.
+fn nonzero(x: f64) -> f64 {
+    if x == 0.0 { 1e-6 } else { x }
 }
 
 /// The simulator end of PX4's lockstep link: sensor messages out, motor outputs in.
@@ -590,6 +600,31 @@ impl Drop for Px4Sitl {
             }
             let _ = c.kill();
             let _ = c.wait();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_plants_geometry_goes_to_px4_with_no_parameter_at_its_compiled_default_of_zero() {
+        let p = vehicle_params(0.225, 0.0166);
+        let get = |n: &str| p.iter().find(|(k, _)| k == n).map(|(_, v)| *v).unwrap();
+        // "+": front, left (FRD y < 0), back, right; 1 and 3 clockwise (KM < 0).
+        assert_eq!(get("CA_ROTOR0_PX"), 0.225);
+        assert_eq!(get("CA_ROTOR1_PY"), -0.225);
+        assert_eq!(get("CA_ROTOR2_PX"), -0.225);
+        assert_eq!(get("CA_ROTOR3_PY"), 0.225);
+        assert!(get("CA_ROTOR0_KM") < 0.0 && get("CA_ROTOR1_KM") > 0.0);
+        for n in [
+            "CA_ROTOR0_PY",
+            "CA_ROTOR1_PX",
+            "CA_ROTOR2_PY",
+            "CA_ROTOR3_PX",
+        ] {
+            assert!(get(n) != 0.0 && get(n).abs() < 1e-5, "{n} = {}", get(n));
         }
     }
 }

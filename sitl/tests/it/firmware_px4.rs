@@ -21,15 +21,17 @@ fn px4_bin(test: &str) -> Option<PathBuf> {
     }
 }
 
-/// Engage OFFBOARD on real PX4 (its own arming checks, EKF2 fusing the companion's vision),
-/// take off, hover with payload steps, land with PX4's AUTO.LAND and be disarmed by PX4's
-/// land detector; lockstep and faster than real time.
+/// The acceptance against real PX4: engage OFFBOARD (PX4's own arming checks, EKF2
+/// fusing the companion's vision), take off, fly the paper's lemniscate, pick and drop the
+/// payload, land with PX4's AUTO.LAND and be disarmed by PX4's land detector; lockstep,
+/// at least 3× faster than real time, pos RMS ≤ 3 cm, no failsafe.
 #[test]
-fn real_px4_takes_off_flies_the_hover_lands_and_disarms() {
-    let Some(bin) = px4_bin("real_px4_takes_off_flies_the_hover_lands_and_disarms") else {
+fn real_px4_flies_the_paper_lemniscate_picks_drops_lands_and_disarms() {
+    let Some(bin) = px4_bin("real_px4_flies_the_paper_lemniscate_picks_drops_lands_and_disarms")
+    else {
         return;
     };
-    let s = Scenario::load("hover-payload-steps").unwrap();
+    let s = Scenario::load("paper-lemniscate").unwrap();
     let dir = std::env::temp_dir().join(format!("osprey-px4-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let f = wire::run(
@@ -46,6 +48,14 @@ fn real_px4_takes_off_flies_the_hover_lands_and_disarms() {
     eprintln!("{}", serde_json::to_string(c).unwrap_or_default());
     assert_eq!(c.autopilot, "px4-sitl");
     assert!(!c.crashed, "{c:?}");
+    assert!(c.failsafes.is_empty(), "{:?}", c.failsafes);
+    assert!(
+        f.autopilot_failsafes.is_empty(),
+        "{:?}",
+        f.autopilot_failsafes
+    );
+    assert!(c.pos_rms_m <= 0.03, "pos_rms_m {}", c.pos_rms_m);
+    assert!(c.mass_step_settle_s.is_some_and(|s| s <= 3.0), "{c:?}");
     let ground = f.truth[0].pos_w_m.z;
     let top = f.truth.iter().map(|t| t.pos_w_m.z).fold(f64::MIN, f64::max);
     assert!(
