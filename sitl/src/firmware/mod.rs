@@ -17,8 +17,30 @@ pub mod proxy;
 pub mod px4;
 pub mod sensors;
 
-use std::path::PathBuf;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
 use std::str::FromStr;
+
+use crate::fc::plant_vehicle::PlantVehicle;
+
+/// What the world needs of a firmware in the loop (PX4's simulator link, ArduPilot's JSON
+/// backend): its clock moved with the plant, the relay on its MAVLink link, the plant.
+pub trait Firmware: Send {
+    fn time_s(&self) -> f64;
+    /// Move the world to `to_s`, exchanging sensor data and motor outputs with the
+    /// firmware at each of its physics instants on the way.
+    fn advance_to(&mut self, to_s: f64) -> Result<(), FirmwareError>;
+    /// One physics step on, with nobody's answer awaited (the lockstep wait's keep-alive).
+    fn keepalive_step(&mut self) -> Result<(), FirmwareError>;
+    fn relay(&self) -> &proxy::Relay;
+    fn vehicle(&self) -> &PlantVehicle;
+    fn vehicle_mut(&mut self) -> &mut PlantVehicle;
+    fn run_dir(&self) -> &Path;
+    /// Where the companion's MAVLink connects (`udpout:` this).
+    fn companion_addr(&self) -> SocketAddr {
+        self.relay().companion_addr()
+    }
+}
 
 /// A real firmware binary to fly (`osprey sitl --autopilot px4-sitl:PATH`).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -43,7 +65,8 @@ impl FromStr for FirmwareSpec {
         match s.split_once(':') {
             Some(("px4-sitl", p)) if !p.is_empty() => Ok(Self::Px4Sitl(PathBuf::from(p))),
             _ => Err(format!(
-                "{s:?}: expected px4-sitl:PATH (PATH to PX4's bin/px4)"
+                "{s:?}: expected px4-sitl:PATH (PATH to PX4's bin/px4; ArduPilot's JSON \
+                 backend is not wired yet)"
             )),
         }
     }
@@ -77,7 +100,12 @@ mod tests {
             "px4-sitl:/opt/px4/bin/px4".parse::<FirmwareSpec>(),
             Ok(FirmwareSpec::Px4Sitl("/opt/px4/bin/px4".into()))
         );
-        for bad in ["px4-sitl:", "px4", "betaflight-sitl:/x"] {
+        for bad in [
+            "px4-sitl:",
+            "px4",
+            "betaflight-sitl:/x",
+            "ardupilot-sitl:/x",
+        ] {
             let e = bad.parse::<FirmwareSpec>().unwrap_err();
             assert!(e.contains("px4-sitl:PATH"), "{bad}: {e}");
         }

@@ -30,6 +30,8 @@ pub struct RelayObs {
     pub to_companion: u64,
     /// Datagrams dropped while the link was silent.
     pub dropped_silent: u64,
+    /// Companion datagrams dropped before the firmware had spoken (nowhere to send them).
+    pub dropped_no_firmware: u64,
     /// From the firmware's last HEARTBEAT.
     pub armed: bool,
     pub custom_mode: u32,
@@ -57,8 +59,12 @@ pub struct Relay {
 impl Relay {
     /// Relay between a new companion-facing socket (ephemeral port on loopback) and the
     /// firmware: `firmware_side` is bound where the firmware sends (PX4: 14540 + instance),
-    /// `firmware_addr` is where it listens (PX4: 14580 + instance).
-    pub fn start(firmware_side: UdpSocket, firmware_addr: SocketAddr) -> std::io::Result<Self> {
+    /// `firmware_addr` is where it listens (PX4: 14580 + instance), or `None`: wherever its
+    /// first datagram came from (ArduPilot's `udpclient` serial port).
+    pub fn start(
+        firmware_side: UdpSocket,
+        firmware_addr: Option<SocketAddr>,
+    ) -> std::io::Result<Self> {
         let companion = UdpSocket::bind((Ipv4Addr::LOCALHOST, 0))?;
         let companion_addr = companion.local_addr()?;
         for s in [&companion, &firmware_side] {
@@ -74,12 +80,14 @@ impl Relay {
         let companion = Arc::new(companion);
         let firmware_side = Arc::new(firmware_side);
         let peer: Arc<Mutex<Option<SocketAddr>>> = Arc::new(Mutex::new(None));
+        let fw_peer: Arc<Mutex<Option<SocketAddr>>> = Arc::new(Mutex::new(firmware_addr));
         let up = {
-            let (c, f, sh, peer) = (
+            let (c, f, sh, peer, fw_peer) = (
                 companion.clone(),
                 firmware_side.clone(),
                 shared.clone(),
                 peer.clone(),
+                fw_peer.clone(),
             );
             std::thread::Builder::new()
                 .name("relay-to-firmware".into())
@@ -95,8 +103,13 @@ impl Relay {
                             lock(&sh.obs).dropped_silent += 1;
                             continue;
                         }
+                        let Some(to) = *lock(&fw_peer) else {
+                            // The firmware has not spoken yet: nowhere to send.
+                            lock(&sh.obs).dropped_no_firmware += 1;
+                            continue;
+                        };
                         let setpoints = count_setpoints(data);
-                        let _ = f.send_to(data, firmware_addr);
+                        let _ = f.send_to(data, to);
                         let mut o = lock(&sh.obs);
                         o.to_firmware += 1;
                         if setpoints > 0 {
@@ -107,15 +120,21 @@ impl Relay {
                 })?
         };
         let down = {
-            let (c, f, sh) = (companion.clone(), firmware_side.clone(), shared.clone());
+            let (c, f, sh, fw_peer) = (
+                companion.clone(),
+                firmware_side.clone(),
+                shared.clone(),
+                fw_peer.clone(),
+            );
             std::thread::Builder::new()
                 .name("relay-to-companion".into())
                 .spawn(move || {
                     let mut buf = vec![0u8; 65_536];
                     while !sh.stop.load(Ordering::Acquire) {
-                        let Ok((n, _)) = f.recv_from(&mut buf) else {
+                        let Ok((n, from)) = f.recv_from(&mut buf) else {
                             continue;
                         };
+                        lock(&fw_peer).get_or_insert(from);
                         let data = &buf[..n];
                         if sh.silent.load(Ordering::Acquire) {
                             lock(&sh.obs).dropped_silent += 1;

@@ -35,9 +35,9 @@ use ::mavlink::dialects::ardupilotmega::{
 };
 use ::mavlink::{MavHeader, MavlinkReader, Message};
 
-use super::FirmwareError;
 use super::proxy::Relay;
 use super::sensors::{SensorNoise, Sensors};
+use super::{Firmware, FirmwareError};
 use crate::fc::plant_vehicle::PlantVehicle;
 use crate::fc::vehicle::{ThrustCommand, Vehicle, VehicleCommand};
 use crate::plant::PlantState;
@@ -286,7 +286,10 @@ impl Px4Sitl {
         let writer = stream.try_clone().map_err(io("simulator socket"))?;
         let relay = Relay::start(
             offboard,
-            SocketAddr::from((Ipv4Addr::LOCALHOST, 14580 + instance as u16)),
+            Some(SocketAddr::from((
+                Ipv4Addr::LOCALHOST,
+                14580 + instance as u16,
+            ))),
         )
         .map_err(io("start the MAVLink relay"))?;
         let g = vehicle.plant().env().gravity_m_s2;
@@ -626,5 +629,29 @@ mod tests {
         ] {
             assert!(get(n) != 0.0 && get(n).abs() < 1e-5, "{n} = {}", get(n));
         }
+    }
+}
+
+impl Firmware for Px4Sitl {
+    fn time_s(&self) -> f64 {
+        Px4Sitl::time_s(self)
+    }
+    fn advance_to(&mut self, to_s: f64) -> Result<(), FirmwareError> {
+        Px4Sitl::advance_to(self, to_s)
+    }
+    fn keepalive_step(&mut self) -> Result<(), FirmwareError> {
+        Px4Sitl::keepalive_step(self)
+    }
+    fn relay(&self) -> &Relay {
+        Px4Sitl::relay(self)
+    }
+    fn vehicle(&self) -> &PlantVehicle {
+        Px4Sitl::vehicle(self)
+    }
+    fn vehicle_mut(&mut self) -> &mut PlantVehicle {
+        Px4Sitl::vehicle_mut(self)
+    }
+    fn run_dir(&self) -> &Path {
+        Px4Sitl::run_dir(self)
     }
 }

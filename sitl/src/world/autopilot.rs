@@ -9,33 +9,33 @@ use super::WorldError;
 use super::faults::FaultState;
 use crate::fc::plant_vehicle::PlantVehicle;
 use crate::fc::{Failsafe, FlightController};
+use crate::firmware::Firmware;
 use crate::firmware::FirmwareError;
-use crate::firmware::px4::Px4Sitl;
 
 pub(super) enum Autopilot {
     Emulated(FlightController),
-    Px4(Box<Px4Sitl>),
+    Firmware(Box<dyn Firmware>),
 }
 
 impl Autopilot {
     pub(super) fn time_s(&self) -> f64 {
         match self {
             Self::Emulated(fc) => fc.time_s(),
-            Self::Px4(p) => p.time_s(),
+            Self::Firmware(p) => p.time_s(),
         }
     }
 
     pub(super) fn advance_to(&mut self, to_s: f64, substep_s: f64) -> Result<(), WorldError> {
         match self {
             Self::Emulated(fc) => Ok(fc.advance_to(to_s, substep_s)?),
-            Self::Px4(p) => Ok(p.advance_to(to_s)?),
+            Self::Firmware(p) => Ok(p.advance_to(to_s)?),
         }
     }
 
     pub(super) fn setpoints_received(&self) -> u64 {
         match self {
             Self::Emulated(fc) => fc.setpoints_received(),
-            Self::Px4(p) => p.relay().setpoints_received(),
+            Self::Firmware(p) => p.relay().setpoints_received(),
         }
     }
 
@@ -51,7 +51,7 @@ impl Autopilot {
     ) -> Result<bool, WorldError> {
         match self {
             Self::Emulated(fc) => Ok(fc.wait_for_setpoint(count, bound)),
-            Self::Px4(p) => {
+            Self::Firmware(p) => {
                 let deadline = std::time::Instant::now() + bound;
                 loop {
                     if p.relay()
@@ -81,7 +81,7 @@ impl Autopilot {
                 fc.set_ignore_land(st.ignore_land);
                 Ok(())
             }
-            Self::Px4(p) => {
+            Self::Firmware(p) => {
                 for (on, what) in [
                     (st.refuse_mode_changes, "refusing mode changes"),
                     (st.heartbeat_silent, "a silent heartbeat"),
@@ -101,7 +101,7 @@ impl Autopilot {
     pub(super) fn with_vehicle<R>(&self, f: impl FnOnce(&PlantVehicle) -> R) -> Option<R> {
         match self {
             Self::Emulated(fc) => fc.with_vehicle_as(|v: &mut PlantVehicle| f(v)),
-            Self::Px4(p) => Some(f(p.vehicle())),
+            Self::Firmware(p) => Some(f(p.vehicle())),
         }
     }
 
@@ -111,21 +111,21 @@ impl Autopilot {
     ) -> Option<R> {
         match self {
             Self::Emulated(fc) => fc.with_vehicle_as(f),
-            Self::Px4(p) => Some(f(p.vehicle_mut())),
+            Self::Firmware(p) => Some(f(p.vehicle_mut())),
         }
     }
 
     pub(super) fn armed(&self) -> bool {
         match self {
             Self::Emulated(fc) => fc.armed(),
-            Self::Px4(p) => p.relay().obs().armed,
+            Self::Firmware(p) => p.relay().obs().armed,
         }
     }
 
     pub(super) fn custom_mode(&self) -> u32 {
         match self {
             Self::Emulated(fc) => fc.custom_mode(),
-            Self::Px4(p) => p.relay().obs().custom_mode,
+            Self::Firmware(p) => p.relay().obs().custom_mode,
         }
     }
 
@@ -134,7 +134,7 @@ impl Autopilot {
     pub(super) fn failsafes(&self) -> Vec<Failsafe> {
         match self {
             Self::Emulated(fc) => fc.failsafes(),
-            Self::Px4(p) => p
+            Self::Firmware(p) => p
                 .relay()
                 .obs()
                 .statustexts
@@ -152,7 +152,7 @@ impl Autopilot {
     pub(super) fn emulated(&self) -> Option<&FlightController> {
         match self {
             Self::Emulated(fc) => Some(fc),
-            Self::Px4(_) => None,
+            Self::Firmware(_) => None,
         }
     }
 }

@@ -427,7 +427,7 @@ impl SimWorld {
                         crate::firmware::px4::Px4Options::new(bin.clone(), fw.run_dir.clone());
                     o.params = fw.params.clone();
                     o.seed = seed;
-                    Autopilot::Px4(Box::new(crate::firmware::px4::Px4Sitl::launch(
+                    Autopilot::Firmware(Box::new(crate::firmware::px4::Px4Sitl::launch(
                         &o, vehicle,
                     )?))
                 }
@@ -497,7 +497,7 @@ impl SimWorld {
 
         let mavlink_addr = match &fc {
             Autopilot::Emulated(e) => e.local_addr(),
-            Autopilot::Px4(p) => p.companion_addr(),
+            Autopilot::Firmware(p) => p.companion_addr(),
         };
         let mocap = MocapConfig {
             server_addr: Ipv4Addr::LOCALHOST,
@@ -879,7 +879,7 @@ impl SimWorld {
     pub fn firmware_run_dir(&self) -> Option<&std::path::Path> {
         match &self.fc {
             Autopilot::Emulated(_) => None,
-            Autopilot::Px4(p) => Some(p.run_dir()),
+            Autopilot::Firmware(p) => Some(p.run_dir()),
         }
     }
 
