@@ -318,11 +318,16 @@ fn given_a_realtime_flight_when_the_wall_clock_steps_back_an_hour_then_it_comple
     let Some(lib) = need_libfaketime("wall clock jump, realtime") else {
         return;
     };
-    let s = Setup::new("realtime", lib, 8.0);
-    set_offset(&s.offset, "+3600");
-    // The log grows ~100 kB per second of flight: step a few seconds in.
-    let o = fly_and_step(&s, true, 300_000, "+0");
-    check(&o, "realtime −1 h", 8.0);
+    // A real-time flight on the wall clock (its servo exchanges have a 250 ms bound): judged
+    // on an attempt the host ran through (CI on 4342e28 failed it with a servo_fault).
+    let o = osprey_sitl::host::unless_host_paused("wall_clock_jump realtime", 3, || {
+        let s = Setup::new("realtime", lib.clone(), 8.0);
+        set_offset(&s.offset, "+3600");
+        // The log grows ~100 kB per second of flight: step a few seconds in.
+        let o = fly_and_step(&s, true, 300_000, "+0");
+        check(&o, "realtime −1 h", 8.0);
+        o
+    });
     row(
         "15c",
         "companion wall clock −1 h mid-flight (libfaketime, realtime)",
