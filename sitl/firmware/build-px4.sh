@@ -38,53 +38,13 @@ fi
 SPARSE=${OSPREY_FW_SPARSE_WORKAROUNDS:-0}
 JOBS=${OSPREY_FW_JOBS:-$(nproc)}
 
-# ---------------------------------------------------------------- Debian tools
-need_cmds=(git make cmake ninja g++ gcc python3)
-declare -A pkg_of=([git]=git [make]=make [cmake]=cmake [ninja]=ninja-build
-	[g++]=g++ [gcc]=gcc [python3]=python3)
-missing_pkgs=()
-for c in "${need_cmds[@]}"; do
-	command -v "$c" >/dev/null 2>&1 || missing_pkgs+=("${pkg_of[$c]}")
-done
-if [ ${#missing_pkgs[@]} -gt 0 ]; then
-	if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null 2>&1; then
-		echo ">> apt-get install -y ${missing_pkgs[*]}"
-		apt-get update
-		DEBIAN_FRONTEND=noninteractive apt-get install -y "${missing_pkgs[@]}"
-	else
-		echo "error: missing tools. Install them first, e.g.:" >&2
-		echo "  sudo apt-get install -y ${missing_pkgs[*]}" >&2
-		exit 1
-	fi
-fi
-
-# ------------------------------------------------------------- Python modules
-# pip requirement  -> import name
-py_reqs=("empy<4:em" "jinja2:jinja2" "pyyaml:yaml" "jsonschema:jsonschema"
-	"kconfiglib:kconfiglib" "pyros-genmsg:genmsg" "packaging:packaging"
-	"toml:toml" "numpy:numpy" "pyserial:serial" "psutil:psutil"
-	"pymavlink:pymavlink")
-missing_py=()
-for r in "${py_reqs[@]}"; do
-	req=${r%%:*}; mod=${r##*:}
-	if [ "$mod" = em ]; then
-		# empy 4 changed its API; PX4's generators need empy 3.x
-		python3 -c 'import em, sys; sys.exit(0 if int(em.__version__.split(".")[0]) < 4 else 1)' \
-			>/dev/null 2>&1 || missing_py+=("$req")
-	else
-		python3 -c "import $mod" >/dev/null 2>&1 || missing_py+=("$req")
-	fi
-done
-if [ ${#missing_py[@]} -gt 0 ]; then
-	echo ">> pip install ${missing_py[*]}"
-	# shellcheck disable=SC2086  # OSPREY_FW_PIP_ARGS is a list of words
-	if ! python3 -m pip install ${OSPREY_FW_PIP_ARGS:-} "${missing_py[@]}"; then
-		echo "error: pip install failed. Use a virtualenv, or set" >&2
-		echo "  OSPREY_FW_PIP_ARGS='--user --break-system-packages'" >&2
-		echo "then re-run. Needed: ${missing_py[*]}" >&2
-		exit 1
-	fi
-fi
+# ------------------------------------------------------------ prerequisites
+# shellcheck source=sitl/firmware/prereqs.sh
+. "$(dirname "${BASH_SOURCE[0]}")/prereqs.sh"
+need_tools git:git make:make cmake:cmake ninja:ninja-build g++:g++ gcc:gcc python3:python3
+need_python "empy<4:em" jinja2:jinja2 pyyaml:yaml jsonschema:jsonschema kconfiglib:kconfiglib \
+	pyros-genmsg:genmsg packaging:packaging toml:toml numpy:numpy pyserial:serial \
+	psutil:psutil pymavlink:pymavlink
 
 # ------------------------------------------------------ optional workarounds
 set_kconfig() { # file key value  (idempotent)

@@ -298,14 +298,18 @@ mod tests {
             eprintln!("skipped: {e}");
             return;
         }
-        let got = std::thread::spawn(|| {
-            let _g = starve_current_thread(Starve::Quota { fraction: 0.2 }).unwrap();
-            spin(Duration::from_millis(1000))
-        })
-        .join()
-        .unwrap();
-        // 0.2 s of CPU in a second, give or take a period's worth of accounting.
-        assert!((0.1..0.35).contains(&got), "{got:.3} s of CPU in 1 s");
+        // CPU time in a second of wall time: judged on a second the host ran through (its
+        // pauses take the CPU from everyone).
+        crate::host::unless_host_paused("a 20 % quota", 3, || {
+            let got = std::thread::spawn(|| {
+                let _g = starve_current_thread(Starve::Quota { fraction: 0.2 }).unwrap();
+                spin(Duration::from_millis(1000))
+            })
+            .join()
+            .unwrap();
+            // 0.2 s of CPU in a second, give or take a period's worth of accounting.
+            assert!((0.1..0.35).contains(&got), "{got:.3} s of CPU in 1 s");
+        });
     }
 
     #[test]

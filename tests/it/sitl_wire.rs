@@ -30,12 +30,13 @@ fn num(v: &Value, k: &str) -> f64 {
         .unwrap_or_else(|| panic!("{k} not a number in {v}"))
 }
 
-#[test]
-fn osprey_sitl_flies_the_paper_lemniscate_in_wire_mode_within_the_control_thresholds() {
-    let d = dir("lemniscate");
+/// `osprey sitl --json ARGS --log-dir D`: it succeeds and prints one scorecard.
+fn sitl_json(args: &[&str], d: &Path) -> Value {
     let o = Command::new(env!("CARGO_BIN_EXE_osprey"))
-        .args(["sitl", "--json", "--log-dir"])
-        .arg(&d)
+        .args(["sitl", "--json"])
+        .args(args)
+        .arg("--log-dir")
+        .arg(d)
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
@@ -46,6 +47,13 @@ fn osprey_sitl_flies_the_paper_lemniscate_in_wire_mode_within_the_control_thresh
     );
     let v: Value = serde_json::from_str(stdout.trim()).unwrap();
     eprintln!("{v}");
+    v
+}
+
+#[test]
+fn osprey_sitl_flies_the_paper_lemniscate_in_wire_mode_within_the_control_thresholds() {
+    let d = dir("lemniscate");
+    let v = sitl_json(&[], &d);
     assert_eq!(v["mode"], "wire");
     assert_eq!(v["scenario"], "paper-lemniscate");
     assert_eq!(v["crashed"], false);
@@ -78,19 +86,7 @@ fn osprey_sitl_flies_the_paper_lemniscate_in_wire_mode_within_the_control_thresh
 #[test]
 fn osprey_sitl_flies_the_paper_lemniscate_against_the_ardupilot_personality() {
     let d = dir("ardupilot");
-    let o = Command::new(env!("CARGO_BIN_EXE_osprey"))
-        .args(["sitl", "--json", "--autopilot", "ardupilot", "--log-dir"])
-        .arg(&d)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    let v: Value = serde_json::from_str(stdout.trim()).unwrap();
-    eprintln!("{v}");
+    let v = sitl_json(&["--autopilot", "ardupilot"], &d);
     assert_eq!(v["autopilot"], "emulated-ardupilot");
     assert_eq!(v["crashed"], false);
     assert_eq!(v["failsafes"], Value::Array(vec![]), "{v}");

@@ -28,3 +28,26 @@ pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
         Err(poisoned) => poisoned.into_inner(),
     }
 }
+
+/// Wait on `cv` (at most `timeout`, wall time) until `done` holds for what `m` guards; whether
+/// it did. A poisoned lock is taken over, as [`lock`] does.
+pub(crate) fn wait_until<T>(
+    m: &Mutex<T>,
+    cv: &std::sync::Condvar,
+    timeout: std::time::Duration,
+    done: impl Fn(&T) -> bool,
+) -> bool {
+    let deadline = std::time::Instant::now() + timeout;
+    let mut g = lock(m);
+    while !done(&g) {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        if left.is_zero() {
+            return false;
+        }
+        g = match cv.wait_timeout(g, left) {
+            Ok((g, _)) => g,
+            Err(p) => p.into_inner().0,
+        };
+    }
+    true
+}

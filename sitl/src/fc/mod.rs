@@ -453,19 +453,9 @@ impl FlightController {
     /// Block until more than `count` SET_ATTITUDE_TARGET messages have been received, or
     /// `timeout` passes (wall time). Returns whether one arrived.
     pub fn wait_for_setpoint(&self, count: u64, timeout: Duration) -> bool {
-        let deadline = Instant::now() + timeout;
-        let mut o = lock(&self.shared.obs);
-        while o.setpoints_rx <= count {
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return false;
-            }
-            o = match self.shared.setpoint_cv.wait_timeout(o, left) {
-                Ok((g, _)) => g,
-                Err(p) => p.into_inner().0,
-            };
-        }
-        true
+        crate::coupling::wait_until(&self.shared.obs, &self.shared.setpoint_cv, timeout, |o| {
+            o.setpoints_rx > count
+        })
     }
 
     /// Run `f` on the vehicle (under the emulator's lock: keep it short).

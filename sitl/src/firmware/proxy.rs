@@ -15,12 +15,12 @@ use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use ::mavlink::MavlinkReader;
 use ::mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag};
 
-use crate::coupling::lock;
+use crate::coupling::{lock, wait_until};
 
 /// What the relay has seen of the firmware and the companion.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -182,19 +182,9 @@ impl Relay {
 
     /// Block until more than `count` setpoints have gone to the firmware, or `timeout`.
     pub fn wait_for_setpoint(&self, count: u64, timeout: Duration) -> bool {
-        let deadline = Instant::now() + timeout;
-        let mut o = lock(&self.shared.obs);
-        while o.setpoints_rx <= count {
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return false;
-            }
-            o = match self.shared.cv.wait_timeout(o, left) {
-                Ok((g, _)) => g,
-                Err(p) => p.into_inner().0,
-            };
-        }
-        true
+        wait_until(&self.shared.obs, &self.shared.cv, timeout, |o| {
+            o.setpoints_rx > count
+        })
     }
 }
 

@@ -27,6 +27,19 @@ fn log_dir(tag: &str) -> PathBuf {
     d
 }
 
+/// `s` in wire mode with the default companion config, its log in `dir`.
+fn fly(s: &Scenario, dir: &std::path::Path) -> wire::WireFlight {
+    wire::run(
+        s,
+        &Config::default(),
+        &WireOptions {
+            log_dir: dir.to_path_buf(),
+            ..WireOptions::default()
+        },
+    )
+    .unwrap()
+}
+
 #[test]
 fn given_the_wire_world_when_the_companion_flies_a_hover_then_it_tracks_and_logs_every_tick() {
     let s = scenario();
@@ -142,15 +155,7 @@ fn given_a_geofence_below_the_hover_height_in_wire_mode_then_land_goes_out_over_
         toml::from_str("geofence_max_m = [4.0, 4.0, 0.7]").unwrap(),
     );
     let dir = log_dir("fence");
-    let f = wire::run(
-        &s,
-        &Config::default(),
-        &WireOptions {
-            log_dir: dir.clone(),
-            ..WireOptions::default()
-        },
-    )
-    .unwrap();
+    let f = fly(&s, &dir);
     let c = &f.card;
     assert!(c.failsafes.contains(&"geofence".to_string()), "{c:?}");
     assert!(!c.crashed);
@@ -185,15 +190,7 @@ fn given_a_geofence_below_the_hover_height_in_wire_mode_then_land_goes_out_over_
 fn given_the_paper_lemniscate_then_it_comes_to_rest_and_lands_where_it_stopped() {
     let s = Scenario::load("paper-lemniscate").unwrap();
     let dir = log_dir("land-hold");
-    let f = wire::run(
-        &s,
-        &Config::default(),
-        &WireOptions {
-            log_dir: dir.clone(),
-            ..WireOptions::default()
-        },
-    )
-    .unwrap();
+    let f = fly(&s, &dir);
     assert!(f.card.failsafes.is_empty(), "{:?}", f.card.failsafes);
     assert!(!f.card.crashed);
     let t_land = f.report.flying_from_s.unwrap() + s.duration_s;
