@@ -796,6 +796,8 @@ impl SimWorld {
     /// that was not sent ([`Frame::sent`], the scenario's `drop_prob`): nothing will answer.
     pub fn wait_for_answer(&mut self, bound: Duration) -> Answer {
         let started = Instant::now();
+        // A firmware that failed during the wait (its link closed) counts as no answer here;
+        // the next step's exchange meets the same closed link and returns the error.
         let got = self
             .fc
             .wait_for_setpoint(self.setpoints_at_publish, bound)
