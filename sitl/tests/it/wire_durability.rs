@@ -148,12 +148,31 @@ fn given_the_disk_fills_in_flight_then_the_failure_is_flagged_and_the_flight_goe
             },
         )
     });
-    // Once the log exists (connected, the control loop about to start), fill the disk.
+    // Once the log is being written in flight, fill the disk. Not as soon as the file
+    // exists: its opening (header, schemas, metadata) is written after the create, and a
+    // disk that fills in between fails the log's creation, before any flight — a
+    // different case. A log that has grown past its first flush is one the writer thread
+    // is appending ticks to.
     let started = Instant::now();
-    while mcap_in(&fs.dir).is_none() && started.elapsed() < Duration::from_secs(120) {
+    let size = |d: &Path| {
+        mcap_in(d)
+            .and_then(|p| std::fs::metadata(p).ok())
+            .map_or(0, |m| m.len())
+    };
+    let mut first = 0;
+    while started.elapsed() < Duration::from_secs(120) {
+        let now = size(&fs.dir);
+        if first == 0 {
+            first = now;
+        } else if now > first {
+            break;
+        }
         std::thread::sleep(Duration::from_millis(5));
     }
-    assert!(mcap_in(&fs.dir).is_some(), "the log never appeared");
+    assert!(
+        size(&fs.dir) > first && first > 0,
+        "the log never grew past its opening ({first} bytes)"
+    );
     let mut filler = std::fs::File::create(fs.dir.join("filler")).unwrap();
     let block = vec![0xa5u8; 64 << 10];
     let mut filled = 0u64;

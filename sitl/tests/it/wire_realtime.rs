@@ -437,7 +437,10 @@ fn given_a_starved_companion_then_it_never_commands_on_old_data_without_a_guard(
     // Walk the log in time order: the mocap guard's state from its events, and every
     // setpoint's true data age (the world's exposure time of the frame behind it).
     let mut guard_fired = false;
-    let mut events = r.log.events.iter().peekable();
+    // Events in time order (a stable sort: the log's order within one instant stays).
+    let mut in_order: Vec<_> = r.log.events.iter().collect();
+    in_order.sort_by(|a, b| a.msg.t_s.total_cmp(&b.msg.t_s));
+    let mut events = in_order.into_iter().peekable();
     let mut checked = 0;
     for t in &r.log.timing {
         while let Some(e) = events.next_if(|e| e.msg.t_s <= t.msg.t_s) {
@@ -453,9 +456,15 @@ fn given_a_starved_companion_then_it_never_commands_on_old_data_without_a_guard(
         assert!(
             guard_fired || (age_ms <= stale_ms && truth_ms <= stale_ms + 1e3 / r.rate_hz),
             "setpoint at {:.3} s from data {age_ms:.1} ms old (world: {truth_ms:.1} ms) with no \
-             mocap guard fired: {}",
+             mocap guard fired: {}; events to 0.5 s after: {:?}",
             t.msg.t_s,
-            r.summary()
+            r.summary(),
+            r.log
+                .events
+                .iter()
+                .filter(|e| e.msg.t_s <= t.msg.t_s + 0.5)
+                .map(|e| format!("{:.4} {}: {}", e.msg.t_s, e.msg.name, e.msg.message))
+                .collect::<Vec<_>>()
         );
     }
     assert!(checked > 0, "no setpoint at all");
