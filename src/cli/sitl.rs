@@ -81,7 +81,7 @@ pub struct SitlArgs {
     /// (default: the config's `autopilot.profile`); the companion's profile follows it, so
     /// the same config and mission fly either. `px4-sitl:PATH`: real PX4 SITL firmware
     /// (PATH to its `bin/px4`, see sitl/firmware/README.md) flying the same plant, lockstep.
-    #[arg(long, value_name = "px4|ardupilot|px4-sitl:PATH")]
+    #[arg(long, value_name = "px4|ardupilot|px4-sitl:PATH|ardupilot-sitl:PATH")]
     pub autopilot: Option<String>,
     /// List the built-in scenarios and registered controllers, and exit.
     #[arg(long)]
@@ -264,15 +264,15 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
         },
         Some(other) => {
             eprintln!(
-                "error: --autopilot {other:?}: expected px4, ardupilot (the emulator) or \
-                 px4-sitl:PATH (real PX4 SITL)"
+                "error: --autopilot {other:?}: expected px4, ardupilot (the emulator), \
+                 px4-sitl:PATH or ardupilot-sitl:PATH (real firmware)"
             );
             return Ok(ExitCode::from(EXIT_USAGE));
         }
     };
     if firmware.is_some() && args.realtime {
         eprintln!(
-            "error: --autopilot px4-sitl flies lockstep (PX4's clock is the simulator's): drop --realtime"
+            "error: real firmware flies lockstep (its clock is the simulator's): drop --realtime"
         );
         return Ok(ExitCode::from(EXIT_USAGE));
     }

@@ -13,6 +13,7 @@
 //! How to build the firmware: `sitl/firmware/README.md`. Nothing here contains or is built
 //! from firmware code: Osprey starts the user's binary and speaks its simulator protocol.
 
+pub mod ardupilot;
 pub mod proxy;
 pub mod px4;
 pub mod sensors;
@@ -47,6 +48,9 @@ pub trait Firmware: Send {
 pub enum FirmwareSpec {
     /// PX4's `build/px4_sitl_default/bin/px4`.
     Px4Sitl(PathBuf),
+    /// ArduPilot's `build/sitl/bin/arducopter` (in its source tree, whose
+    /// `Tools/autotest/default_params` it reads).
+    ArdupilotSitl(PathBuf),
 }
 
 impl FirmwareSpec {
@@ -54,6 +58,7 @@ impl FirmwareSpec {
     pub fn name(&self) -> &'static str {
         match self {
             Self::Px4Sitl(_) => "px4-sitl",
+            Self::ArdupilotSitl(_) => "ardupilot-sitl",
         }
     }
 }
@@ -64,9 +69,12 @@ impl FromStr for FirmwareSpec {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s.split_once(':') {
             Some(("px4-sitl", p)) if !p.is_empty() => Ok(Self::Px4Sitl(PathBuf::from(p))),
+            Some(("ardupilot-sitl", p)) if !p.is_empty() => {
+                Ok(Self::ArdupilotSitl(PathBuf::from(p)))
+            }
             _ => Err(format!(
-                "{s:?}: expected px4-sitl:PATH (PATH to PX4's bin/px4; ArduPilot's JSON \
-                 backend is not wired yet)"
+                "{s:?}: expected px4-sitl:PATH (PATH to PX4's bin/px4) or ardupilot-sitl:PATH \
+                 (PATH to arducopter)"
             )),
         }
     }
@@ -100,12 +108,13 @@ mod tests {
             "px4-sitl:/opt/px4/bin/px4".parse::<FirmwareSpec>(),
             Ok(FirmwareSpec::Px4Sitl("/opt/px4/bin/px4".into()))
         );
-        for bad in [
-            "px4-sitl:",
-            "px4",
-            "betaflight-sitl:/x",
-            "ardupilot-sitl:/x",
-        ] {
+        assert_eq!(
+            "ardupilot-sitl:/ap/build/sitl/bin/arducopter".parse::<FirmwareSpec>(),
+            Ok(FirmwareSpec::ArdupilotSitl(
+                "/ap/build/sitl/bin/arducopter".into()
+            ))
+        );
+        for bad in ["px4-sitl:", "px4", "betaflight-sitl:/x", "ardupilot-sitl:"] {
             let e = bad.parse::<FirmwareSpec>().unwrap_err();
             assert!(e.contains("px4-sitl:PATH"), "{bad}: {e}");
         }

@@ -260,10 +260,10 @@ pub fn run(
         AutopilotProfile::Px4 => Personality::Px4,
         AutopilotProfile::Ardupilot => Personality::Ardupilot,
     });
-    let personality = if opts.firmware.is_some() {
-        Personality::Px4
-    } else {
-        personality
+    let personality = match &opts.firmware {
+        Some(crate::firmware::FirmwareSpec::Px4Sitl(_)) => Personality::Px4,
+        Some(crate::firmware::FirmwareSpec::ArdupilotSitl(_)) => Personality::Ardupilot,
+        None => personality,
     };
     let mut wc = WorldConfig::new(scenario.clone());
     wc.personality = personality;

@@ -431,6 +431,17 @@ impl SimWorld {
                         &o, vehicle,
                     )?))
                 }
+                crate::firmware::FirmwareSpec::ArdupilotSitl(bin) => {
+                    let mut o = crate::firmware::ardupilot::ArdupilotOptions::new(
+                        bin.clone(),
+                        fw.run_dir.clone(),
+                    );
+                    o.params = fw.params.clone();
+                    o.seed = seed;
+                    Autopilot::Firmware(Box::new(
+                        crate::firmware::ardupilot::ArdupilotSitl::launch(&o, vehicle)?,
+                    ))
+                }
             },
         };
 
