@@ -406,8 +406,11 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
     let dup = c["frames_duplicate"].as_u64().unwrap();
     let n = frames.len() as u64;
     let taken = n + c["frames_superseded"].as_u64().unwrap();
+    // (Slack for the connect: the copies of up to 50 ms of frames may never come, more on a
+    // busy host; a listener that did not count duplicates would be thousands short.)
+    let connect_slack = (0.05 * rate).ceil() as u64;
     assert!(
-        dup + 2 + (paused_s * rate).ceil() as u64 >= n && dup <= taken + 1,
+        dup + 2 + connect_slack + (paused_s * rate).ceil() as u64 >= n && dup <= taken + 1,
         "{dup} duplicates of {n} frames printed, {taken} seen (host paused {paused_s:.2} s)"
     );
     assert_eq!(c["frames_out_of_order"], 0);

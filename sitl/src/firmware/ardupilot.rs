@@ -10,9 +10,12 @@
 //! ```
 //!
 //! ArduPilot advances one physics frame per reply, its clock set by the reply's timestamp;
-//! it simulates its own GPS, barometer and compass from the state (Osprey turns GPS and the
-//! compass off: under mocap the EKF fuses the companion's vision, as `hw/ardupilot.parm`
-//! configures the vehicle).
+//! `"no_time_sync":1` in every reply stops it pacing itself on the wall clock, so it runs as
+//! fast as the world answers (the paper lemniscate, 75 s, in about 14 s here). It simulates
+//! its own barometer, GPS and compass from the state (Osprey turns GPS and the compass off:
+//! under mocap EKF3 fuses the companion's vision, as `hw/ardupilot.parm` configures the
+//! vehicle). Before the world's first step it sits on the ground for [`PREROLL_S`] of its
+//! clock, so that it is past its pre-arm checks when the companion asks to arm.
 //!
 //! Frame: quad "+" (`FRAME_CLASS` 1, `FRAME_TYPE` 0), the plant's geometry. ArduPilot's plus
 //! motors are 1 right (CCW), 2 left (CCW), 3 front (CW), 4 back (CW) (AP_MotorsMatrix); the
@@ -150,6 +153,15 @@ impl ArdupilotSitl {
                 ))
             })?;
         std::fs::create_dir_all(&opts.run_dir).map_err(io("create ArduPilot's run directory"))?;
+        // Absolute: ArduPilot runs in the run directory and reads `--defaults` from there.
+        let run_dir = opts
+            .run_dir
+            .canonicalize()
+            .map_err(io("resolve ArduPilot's run directory"))?;
+        let opts = &ArdupilotOptions {
+            run_dir,
+            ..opts.clone()
+        };
         let mut parm = frame_params() + &vehicle_file();
         for (n, v) in &opts.params {
             parm.push_str(&format!("{n} {v}\n"));
@@ -174,8 +186,6 @@ impl ArdupilotSitl {
             .current_dir(&opts.run_dir)
             .arg("--model")
             .arg("JSON")
-            .arg("--speedup")
-            .arg("1")
             .arg("-I")
             .arg(instance.to_string())
             .arg("--defaults")
@@ -218,6 +228,16 @@ impl ArdupilotSitl {
             {
                 return Err(FirmwareError::Launch(format!(
                     "arducopter exited ({status}) before its first servo packet; see {}",
+                    opts.run_dir.join("arducopter.log").display()
+                )));
+            }
+            if let Some(why) = panicked(&opts.run_dir.join("arducopter.log")) {
+                if let Some(mut c) = me.take() {
+                    let _ = c.kill();
+                    let _ = c.wait();
+                }
+                return Err(FirmwareError::Launch(format!(
+                    "arducopter stopped: {why} (see {})",
                     opts.run_dir.join("arducopter.log").display()
                 )));
             }
@@ -401,7 +421,7 @@ impl JsonLink {
         let mut out = Vec::with_capacity(320);
         let _ = write!(
             out,
-            "\n{{\"timestamp\":{t:.6},\"imu\":{{\"gyro\":[{:.6},{:.6},{:.6}],\"accel_body\":[{:.6},{:.6},{:.6}]}},\
+            "\n{{\"timestamp\":{t:.6},\"no_time_sync\":1,\"imu\":{{\"gyro\":[{:.6},{:.6},{:.6}],\"accel_body\":[{:.6},{:.6},{:.6}]}},\
              \"position\":[{:.6},{:.6},{:.6}],\"velocity\":[{:.6},{:.6},{:.6}],\
              \"quaternion\":[{:.8},{:.8},{:.8},{:.8}]}}\n",
             s.gyro_frd_rad_s.x,
@@ -430,10 +450,21 @@ impl JsonLink {
     }
 }
 
+/// ArduPilot's `PANIC:` line, if its log has one (it then hangs rather than exits).
+fn panicked(log: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(log).ok()?;
+    text.lines()
+        .find(|l| l.starts_with("PANIC"))
+        .map(|l| l.trim().to_string())
+}
+
 /// Simulated time ArduPilot sits on the ground before the world starts, as fast as it
-/// runs: its EKF aligns and its IMU consistency checks settle (before that it refuses to arm:
-/// "EKF attitude is bad").
-pub const PREROLL_S: f64 = 20.0;
+/// runs: its EKF aligns and its IMU consistency checks settle. Before that it refuses to arm
+/// ("AHRS: EKF3 not started", "EKF attitude is bad", then "Accels inconsistent" and "Gyros
+/// inconsistent": each IMU check must pass for 10 s of its clock, and the gyro check is
+/// reached only once the accelerometer check passes — measured: ArduPilot boots about 3 s
+/// in, the gyros count from about 15 s, so arming is possible from about 25 s).
+pub const PREROLL_S: f64 = 40.0;
 
 /// ArduPilot stepped on the plant at rest: [`PREROLL_S`] as fast as it answers, then at the
 /// wall clock's pace until `stop`.
@@ -443,7 +474,9 @@ fn idle(
     stop: &AtomicBool,
 ) -> Result<(JsonLink, f64), FirmwareError> {
     let mut t = FRAME_S;
-    while t < PREROLL_S && !stop.load(Ordering::Acquire) {
+    // The whole pre-roll, even if the world is ready sooner: the world's first step waits
+    // for it (an autopilot booted at take-off refuses to arm).
+    while t < PREROLL_S {
         link.receive_outputs()?;
         link.motors_rad_s = [0.0; 4];
         t += FRAME_S;

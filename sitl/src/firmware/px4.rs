@@ -655,27 +655,3 @@ mod tests {
         }
     }
 }
-
-impl Firmware for Px4Sitl {
-    fn time_s(&self) -> f64 {
-        Px4Sitl::time_s(self)
-    }
-    fn advance_to(&mut self, to_s: f64) -> Result<(), FirmwareError> {
-        Px4Sitl::advance_to(self, to_s)
-    }
-    fn keepalive_step(&mut self) -> Result<(), FirmwareError> {
-        Px4Sitl::keepalive_step(self)
-    }
-    fn relay(&self) -> &Relay {
-        Px4Sitl::relay(self)
-    }
-    fn vehicle(&self) -> &PlantVehicle {
-        Px4Sitl::vehicle(self)
-    }
-    fn vehicle_mut(&mut self) -> &mut PlantVehicle {
-        Px4Sitl::vehicle_mut(self)
-    }
-    fn run_dir(&self) -> &Path {
-        Px4Sitl::run_dir(self)
-    }
-}

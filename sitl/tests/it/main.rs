@@ -2,6 +2,7 @@
 
 mod fc_loopback;
 mod fc_plant;
+mod firmware_ardupilot;
 mod firmware_px4;
 mod guards_fast;
 mod motive_loopback;
