@@ -226,6 +226,8 @@ struct Observed {
     frames_undecodable: u64,
     /// ODOMETRY frames of an estimator type the firmware does not fuse (PX4: MOCAP).
     vision_not_fused: u64,
+    /// The EKF origin set by SET_GPS_GLOBAL_ORIGIN (lat, lon in 1e-7 °; alt mm).
+    ekf_origin: Option<(i32, i32, i32)>,
     security: FcSecurityCounts,
     peer: Option<SocketAddr>,
     /// SET_ATTITUDE_TARGET messages addressed to us (what [`FlightController::wait_for_setpoint`]
@@ -327,6 +329,7 @@ impl FlightController {
                 datagrams: 0,
                 frames_undecodable: 0,
                 vision_not_fused: 0,
+                ekf_origin: None,
                 security: FcSecurityCounts::default(),
                 peer: cfg.peer,
                 setpoints_rx: 0,
@@ -527,6 +530,11 @@ impl FlightController {
     /// Vision frames received but not fused (PX4: ODOMETRY with a MOCAP estimator type).
     pub fn vision_not_fused(&self) -> u64 {
         lock(&self.shared.obs).vision_not_fused
+    }
+
+    /// The EKF origin the companion set, if any (lat, lon in 1e-7 °; alt mm).
+    pub fn ekf_origin(&self) -> Option<(i32, i32, i32)> {
+        lock(&self.shared.obs).ekf_origin
     }
 }
 
@@ -910,6 +918,15 @@ impl Emulator {
                 if self.companion_input_ok(from_sys, from_comp) =>
             {
                 self.on_vision(now, v.usec, Vector3::new(v.x, v.y, v.z).cast());
+            }
+            // Real ArduPilot without GPS has no EKF origin until one is set, and its LAND
+            // without a position then works on location (0, 0, 0) (SITL: a PANIC).
+            #[allow(deprecated)] // superseded by a command; ArduPilot 4.5–4.7 take the message
+            MavMessage::SET_GPS_GLOBAL_ORIGIN(g)
+                if self.companion_input_ok(from_sys, from_comp)
+                    && !(g.latitude == 0 && g.longitude == 0) =>
+            {
+                lock(&self.shared.obs).ekf_origin = Some((g.latitude, g.longitude, g.altitude));
             }
             _ => {}
         }

@@ -110,7 +110,14 @@ struct JsonLink {
     motors_rad_s: [f64; 4],
     stats: ArdupilotStats,
     answer_timeout: Duration,
+    /// Unanswered frames in a row: ArduPilot hung (a `PANIC:` in SITL hangs, not exits).
+    silent_in_row: u32,
+    log: PathBuf,
 }
+
+/// Unanswered frames in a row after which ArduPilot counts as gone (with the default
+/// 2 s answer timeout: 6 s of silence).
+const SILENT_FRAMES_GONE: u32 = 3;
 
 struct Idle {
     stop: Arc<AtomicBool>,
@@ -169,8 +176,18 @@ impl ArdupilotSitl {
         let osprey_parm = opts.run_dir.join("osprey.parm");
         std::fs::write(&osprey_parm, parm).map_err(io("write osprey.parm"))?;
         // The first instance whose JSON port and a relay port are free.
+        // (ArduPilot also listens on TCP 5760 + 10i for its SERIAL1/2: an instance whose
+        // ports another ArduPilot holds would fail to bind them and hang.)
+        let tcp_free = |i: u16| {
+            (0..4).all(|k| {
+                std::net::TcpListener::bind((Ipv4Addr::UNSPECIFIED, 5760 + 10 * i + k)).is_ok()
+            })
+        };
         let (instance, sock) = (0..INSTANCES)
             .find_map(|i| {
+                if !tcp_free(i) {
+                    return None;
+                }
                 UdpSocket::bind((Ipv4Addr::LOCALHOST, 9002 + 10 * i))
                     .ok()
                     .map(|s| (i, s))
@@ -209,6 +226,8 @@ impl ArdupilotSitl {
             motors_rad_s: [0.0; 4],
             stats: ArdupilotStats::default(),
             answer_timeout: opts.answer_timeout,
+            silent_in_row: 0,
+            log: opts.run_dir.join("arducopter.log"),
         };
         let mut me = Some(child);
         // Wait for ArduPilot's first servo packet.
@@ -394,6 +413,7 @@ impl JsonLink {
                         }
                     });
                     self.stats.frames += 1;
+                    self.silent_in_row = 0;
                     return Ok(());
                 }
                 Ok(_) => self.stats.bad_packets += 1,
@@ -406,6 +426,16 @@ impl JsonLink {
             }
             if started.elapsed() > self.answer_timeout {
                 self.stats.unanswered += 1;
+                self.silent_in_row += 1;
+                if self.silent_in_row >= SILENT_FRAMES_GONE {
+                    let why = panicked(&self.log).unwrap_or_else(|| "no PANIC line".into());
+                    return Err(FirmwareError::Exited(format!(
+                        "ArduPilot stopped answering ({} frames unanswered in a row): {why}; \
+                         see {}",
+                        self.silent_in_row,
+                        self.log.display()
+                    )));
+                }
                 return Ok(());
             }
         }

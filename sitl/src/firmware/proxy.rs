@@ -136,12 +136,14 @@ impl Relay {
                         };
                         lock(&fw_peer).get_or_insert(from);
                         let data = &buf[..n];
+                        // What the firmware says is observed whether or not the cable is
+                        // pulled: its failsafe announcements come exactly then.
+                        let t = f64::from_bits(sh.time_bits.load(Ordering::Acquire));
+                        observe_firmware(data, &sh.obs, t);
                         if sh.silent.load(Ordering::Acquire) {
                             lock(&sh.obs).dropped_silent += 1;
                             continue;
                         }
-                        let t = f64::from_bits(sh.time_bits.load(Ordering::Acquire));
-                        observe_firmware(data, &sh.obs, t);
                         if let Some(p) = *lock(&peer) {
                             let _ = c.send_to(data, p);
                             lock(&sh.obs).to_companion += 1;

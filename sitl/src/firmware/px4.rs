@@ -94,19 +94,30 @@ pub struct Px4Stats {
 }
 
 /// The parameters that make PX4's `none_iris` the plant's vehicle under mocap, given the
-/// plant's rotor arm `d` (m) and moment ratio `k_M / k_F` (m).
-pub fn vehicle_params(arm_m: f64, km_ratio_m: f64) -> Vec<(String, f64)> {
+/// plant's rotor arm `d` (m), moment ratio `k_M / k_F` (m) and hover thrust (collective at
+/// which it hovers, 0..1).
+///
+/// `MPC_THR_HOVER` matters beyond the position modes: PX4's hover-thrust estimator does not
+/// run while the companion flies attitude setpoints, and a LAND without a position estimate
+/// (the mocap lost) is PX4's Descend, which commands hover thrust less 0.3 m/s² *blind*.
+/// Left at its default 0.5 on a vehicle that hovers at 0.35, that climbs at about 4 m/s²:
+/// measured in this SITL, the vehicle was 271 m up 29 s after the mocap went.
+pub fn vehicle_params(arm_m: f64, km_ratio_m: f64, hover_thrust: f64) -> Vec<(String, f64)> {
     let mut p: Vec<(String, f64)> = vec![
-        // Vision only: EV position, velocity, yaw and height; no GPS, baro, magnetometer.
+        // Vision: EV position, velocity, yaw and height (the height reference); no GPS or
+        // magnetometer. The barometer stays on as the fallback height, as
+        // hw/px4-params.params leaves it: with the companion gone (no vision either) PX4's
+        // failsafe then descends on a height; with it off PX4 ended 6.9 m up (measured).
         ("EKF2_EV_CTRL".into(), 15.0),
         ("EKF2_HGT_REF".into(), 3.0),
         ("EKF2_GPS_CTRL".into(), 0.0),
-        ("EKF2_BARO_CTRL".into(), 0.0),
+        ("EKF2_BARO_CTRL".into(), 1.0),
         ("EKF2_MAG_TYPE".into(), 5.0),
         ("SYS_HAS_MAG".into(), 0.0),
         ("SYS_HAS_GPS".into(), 0.0),
         ("THR_MDL_FAC".into(), 1.0),
         ("CA_ROTOR_COUNT".into(), 4.0),
+        ("MPC_THR_HOVER".into(), hover_thrust),
     ];
     // Plant rotors 1..4 at +x, +y, −x, −y (FLU) = FRD (d, 0), (0, −d), (−d, 0), (0, d);
     // 1 and 3 clockwise from above (reaction torque yaws the body left: KM < 0 in PX4's
@@ -231,7 +242,11 @@ impl Px4Sitl {
             .stdin(Stdio::null())
             .stdout(log)
             .stderr(log2);
-        for (name, value) in vehicle_params(p.arm_m, p.k_m / p.k_f)
+        // THR_MDL_FAC 1: PX4's collective is proportional to thrust, all rotors at full
+        // speed being 1.
+        let weight_n = vehicle.plant().total_mass_kg() * vehicle.plant().env().gravity_m_s2;
+        let hover = weight_n / (4.0 * p.k_f * p.speed_max_rad_s.powi(2));
+        for (name, value) in vehicle_params(p.arm_m, p.k_m / p.k_f, hover)
             .iter()
             .chain(&opts.params)
         {
@@ -637,7 +652,7 @@ mod tests {
 
     #[test]
     fn the_plants_geometry_goes_to_px4_with_no_parameter_at_its_compiled_default_of_zero() {
-        let p = vehicle_params(0.225, 0.0166);
+        let p = vehicle_params(0.225, 0.0166, 0.35);
         let get = |n: &str| p.iter().find(|(k, _)| k == n).map(|(_, v)| *v).unwrap();
         // "+": front, left (FRD y < 0), back, right; 1 and 3 clockwise (KM < 0).
         assert_eq!(get("CA_ROTOR0_PX"), 0.225);

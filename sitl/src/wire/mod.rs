@@ -34,7 +34,7 @@ use osprey::runtime::mission::{
 };
 use osprey::runtime::run::{RunError, RunOptions, RunReport, fly};
 use osprey::scorecard::{self, FlightCounts, FlightSetup, Mode, ScoreTick, Scorecard, TruthSample};
-use osprey::time::{SimClock, Stamp};
+use osprey::time::{Clock as _, SimClock, Stamp};
 
 use crate::fast::scenario::FigureSpec;
 use crate::fast::{GainSet, Scenario, companion_config};
@@ -95,6 +95,8 @@ pub struct WireOptions {
     /// Real firmware instead of the emulator (`osprey sitl --autopilot px4-sitl:PATH`);
     /// its run directory goes beside the flight log.
     pub firmware: Option<crate::firmware::FirmwareSpec>,
+    /// Firmware parameters over Osprey's (`NAME`, value), e.g. a failsafe's action.
+    pub firmware_params: Vec<(String, f64)>,
 }
 
 impl Default for WireOptions {
@@ -117,6 +119,7 @@ impl Default for WireOptions {
             starve: None,
             personality: None,
             firmware: None,
+            firmware_params: Vec::new(),
         }
     }
 }
@@ -150,6 +153,8 @@ pub struct WireFlight {
     pub frames_sent: u64,
     /// The emulated autopilot's own failsafes (e.g. its setpoint-loss LAND), by reason.
     pub autopilot_failsafes: Vec<String>,
+    /// The EKF origin the companion gave the emulated autopilot (lat, lon 1e-7 °, alt mm).
+    pub autopilot_ekf_origin: Option<(i32, i32, i32)>,
     /// Realtime: frames the world published more than one period late.
     pub world_late_frames: u64,
     /// Realtime: the latest a frame went out against its due time, s.
@@ -274,7 +279,7 @@ pub fn run(
             run_dir: opts
                 .log_dir
                 .join(format!("{}-{}-{stamp}", spec.name(), scenario.name)),
-            params: Vec::new(),
+            params: opts.firmware_params.clone(),
         });
     }
     wc.seed = opts.seed;
@@ -462,12 +467,26 @@ pub fn run(
     } else {
         stop.store(true, Ordering::Release);
     }
+    // The world has stopped (the mission's end, its time limit, a crash): the companion may
+    // still be finishing — waiting out a bounded landing or disarm. Its clock is the world's;
+    // frozen, those bounds would never pass. Let it run on at the wall clock's pace.
+    if !realtime {
+        let wall = std::time::Instant::now();
+        let t0 = clock.now();
+        while !companion.is_finished() {
+            std::thread::sleep(Duration::from_millis(5));
+            clock.set(Stamp::from_secs_f64(
+                t0.as_secs_f64() + wall.elapsed().as_secs_f64(),
+            ));
+        }
+    }
     let report = match companion.join() {
         Ok(r) => r?,
         Err(_) => return Err(WireError::Other("the companion thread panicked".into())),
     };
     let stats = world.stats().clone();
     let autopilot_failsafes = world.failsafes().into_iter().map(|f| f.reason).collect();
+    let autopilot_ekf_origin = world.flight_controller().and_then(|fc| fc.ekf_origin());
     // The arm's desired end effector in the body frame, by the plant's own kinematics (as
     // the fast SITL's scorecard computes it).
     let t0 = report.flying_from_s.unwrap_or(0.0);
@@ -518,6 +537,7 @@ pub fn run(
         world_frames: stats.frames,
         frames_sent,
         autopilot_failsafes,
+        autopilot_ekf_origin,
         touchdowns,
         touchdown,
     })

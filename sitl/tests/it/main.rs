@@ -3,6 +3,7 @@
 mod fc_loopback;
 mod fc_plant;
 mod firmware_ardupilot;
+mod firmware_failsafes;
 mod firmware_px4;
 mod guards_fast;
 mod motive_loopback;

@@ -8,6 +8,7 @@ use nalgebra::Vector3;
 use osprey::config::Config;
 use osprey::log::channels::{self, CHANNELS};
 use osprey_sitl::fast::{self, GainSet, RunOptions, Scenario};
+use osprey_sitl::fc::Personality;
 use osprey_sitl::wire::{self, WireOptions};
 
 /// 14 s: take-off to 1 m in 5 s, hover with the arm moving out, no payload, no mocap noise
@@ -224,4 +225,39 @@ fn given_the_paper_lemniscate_then_it_comes_to_rest_and_lands_where_it_stopped()
         last.pos_w_m.z
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Real ArduPilot without GPS has no EKF origin until one is set, and LAND without a
+/// position (the mocap lost) then works on location (0, 0, 0) — real ArduPilot SITL stopped
+/// with a PANIC there. The companion sets the origin when it engages ArduPilot; PX4 is not
+/// sent one.
+#[test]
+fn given_the_ardupilot_personality_when_the_companion_engages_then_it_sets_the_ekf_origin() {
+    let mut s = scenario();
+    s.duration_s = 4.0;
+    let fly = |p: Personality, tag: &str| {
+        let dir = log_dir(tag);
+        let f = wire::run(
+            &s,
+            &Config::default(),
+            &WireOptions {
+                log_dir: dir.clone(),
+                personality: Some(p),
+                ..WireOptions::default()
+            },
+        )
+        .unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        f
+    };
+    let ap = fly(Personality::Ardupilot, "origin-ap");
+    assert!(!ap.card.crashed);
+    let (lat, lon, _) = ap.autopilot_ekf_origin.expect("no EKF origin set");
+    let (elat, elon, _) = osprey::io::mavlink::link::EKF_ORIGIN;
+    assert_eq!(
+        (lat, lon),
+        ((elat * 1e7).round() as i32, (elon * 1e7).round() as i32)
+    );
+    let px4 = fly(Personality::Px4, "origin-px4");
+    assert_eq!(px4.autopilot_ekf_origin, None);
 }

@@ -57,6 +57,9 @@ pub const COMPANION_COMPONENT: u8 = 191;
 /// PX4's default COM_OF_LOSS_T, used until the parameter has been read.
 pub const PX4_DEFAULT_OFFBOARD_LOSS_S: f64 = 1.0;
 /// GUID_OPTIONS bit 3: "SetAttitudeTarget interprets Thrust As Thrust".
+/// The EKF origin Osprey gives an autopilot without GPS (latitude °, longitude °, altitude
+/// m): a fixed, valid point (PX4 SITL's default home). Indoors only its validity matters.
+pub const EKF_ORIGIN: (f64, f64, f64) = (47.397742, 8.545594, 488.0);
 pub const GUID_OPTIONS_THRUST: i64 = 8;
 /// PX4 wants at least this setpoint rate before it accepts OFFBOARD.
 pub const MIN_SETPOINT_RATE_HZ: f64 = 2.0;
@@ -712,9 +715,34 @@ impl Link {
             }
             AutopilotProfile::Ardupilot => {
                 self.check_guid_options()?;
+                self.send_ekf_origin()?;
                 self.set_mode(FlightMode::External)
             }
         }
+    }
+
+    /// SET_GPS_GLOBAL_ORIGIN at [`EKF_ORIGIN`]. ArduPilot's EKF3 on external navigation has
+    /// no origin without GPS, and its LAND without a position estimate (the mocap lost)
+    /// then works on location (0, 0, 0): real ArduPilot SITL stopped there with "PANIC:
+    /// Should not be called on invalid location" (on a flight controller, an internal
+    /// error). Any fixed point serves indoors; it is sent before every engage (the message
+    /// has no ACK; ArduPilot ignores a second origin once it has one).
+    // The message is superseded by MAV_CMD_DO_SET_GLOBAL_ORIGIN (2025) in the MAVLink
+    // definitions; the ArduPilot releases Osprey supports (4.5–4.7) take the message.
+    #[allow(deprecated)]
+    pub fn send_ekf_origin(&self) -> Result<(), LinkError> {
+        use ::mavlink::dialects::ardupilotmega::SET_GPS_GLOBAL_ORIGIN_DATA;
+        let (sys, _) = self.target();
+        let (lat, lon, alt_m) = EKF_ORIGIN;
+        self.send(&MavMessage::SET_GPS_GLOBAL_ORIGIN(
+            SET_GPS_GLOBAL_ORIGIN_DATA {
+                latitude: (lat * 1e7).round() as i32,
+                longitude: (lon * 1e7).round() as i32,
+                altitude: (alt_m * 1e3).round() as i32,
+                target_system: sys,
+                time_usec: 0,
+            },
+        ))
     }
 
     /// Arm, and wait until the heartbeat says armed. ArduPilot: refuses unless GUID_OPTIONS
