@@ -272,3 +272,41 @@ fn timesync_answers_on_the_clock_of_the_vision_stamps() {
     assert_eq!(tc1, Some(12_345_000_000), "TIMESYNC reply");
     assert_eq!(odom_usec, Some(12_337_000), "ODOMETRY time_usec");
 }
+
+/// Lockstep runs the flight clock faster than the wall, and the autopilot ages our
+/// heartbeat on its clock (real ArduPilot with a GCS failsafe on the companion refused to
+/// arm: "GCS failsafe on"). 1 Hz of the flight clock: 8 s of it in under a second of wall
+/// time carries about 8 heartbeats, where a wall-clock heartbeat would send one.
+#[test]
+fn given_a_flight_clock_faster_than_the_wall_then_the_heartbeat_keeps_1_hz_of_it() {
+    let ap = UdpSocket::bind("127.0.0.1:0").unwrap();
+    ap.set_read_timeout(Some(Duration::from_millis(20)))
+        .unwrap();
+    let clock = osprey::time::SimClock::new();
+    let mut o = LinkOptions::new(
+        Endpoint::UdpOut {
+            peer: ap.local_addr().unwrap(),
+        },
+        AutopilotProfile::Ardupilot,
+    );
+    o.clock = std::sync::Arc::new(clock.clone());
+    let _link = Link::open(o).unwrap();
+    let mut heartbeats = 0;
+    let mut buf = [0u8; 512];
+    let start = Instant::now();
+    // 8 s of flight clock in 0.8 s of wall time.
+    while start.elapsed() < Duration::from_millis(800) {
+        let t = start.elapsed().as_secs_f64() * 10.0;
+        clock.set(osprey::time::Stamp::from_secs_f64(t));
+        if let Ok(n) = ap.recv(&mut buf) {
+            let mut r = MavlinkReader::new(&buf[..n]);
+            while let Ok((_, m)) = r.read_message::<MavMessage>(MavlinkVersion::V2) {
+                heartbeats += u32::from(matches!(m, MavMessage::HEARTBEAT(_)));
+            }
+        }
+    }
+    assert!(
+        (6..=10).contains(&heartbeats),
+        "{heartbeats} heartbeats in 8 s of flight clock"
+    );
+}

@@ -276,12 +276,22 @@ impl ArdupilotSitl {
         // first step (ArduPilot's MAVLink runs on its simulated clock).
         let at_rest = *vehicle.plant().state();
         link.reply(FRAME_S, &at_rest)?;
+        // The whole pre-roll here, before the companion can connect: ArduPilot's clock runs
+        // many times the wall's meanwhile, and a companion heartbeat then seemed seconds
+        // apart to its GCS failsafe (measured: "Arm: GCS failsafe on").
+        let mut t = FRAME_S;
+        while t < PREROLL_S {
+            link.receive_outputs()?;
+            link.motors_rad_s = [0.0; 4];
+            t += FRAME_S;
+            link.reply(t, &at_rest)?;
+        }
         let stop = Arc::new(AtomicBool::new(false));
         let handle = {
             let stop = stop.clone();
             std::thread::Builder::new()
                 .name("ardupilot-idle".into())
-                .spawn(move || idle(link, at_rest, &stop))
+                .spawn(move || idle(link, t, at_rest, &stop))
                 .map_err(io("start ArduPilot's idle stepper"))?
         };
         Ok(Self {
@@ -496,22 +506,14 @@ fn panicked(log: &Path) -> Option<String> {
 /// in, the gyros count from about 15 s, so arming is possible from about 25 s).
 pub const PREROLL_S: f64 = 40.0;
 
-/// ArduPilot stepped on the plant at rest: [`PREROLL_S`] as fast as it answers, then at the
-/// wall clock's pace until `stop`.
+/// ArduPilot stepped on the plant at rest from its clock `t` (past the pre-roll) at the wall
+/// clock's pace until `stop`.
 fn idle(
     mut link: JsonLink,
+    mut t: f64,
     at_rest: PlantState,
     stop: &AtomicBool,
 ) -> Result<(JsonLink, f64), FirmwareError> {
-    let mut t = FRAME_S;
-    // The whole pre-roll, even if the world is ready sooner: the world's first step waits
-    // for it (an autopilot booted at take-off refuses to arm).
-    while t < PREROLL_S {
-        link.receive_outputs()?;
-        link.motors_rad_s = [0.0; 4];
-        t += FRAME_S;
-        link.reply(t, &at_rest)?;
-    }
     let start = Instant::now() - Duration::from_secs_f64(t);
     while !stop.load(Ordering::Acquire) {
         link.receive_outputs()?;

@@ -208,11 +208,14 @@ fn companion_gone_once(fw: Fw) {
     // PX4 lands with the barometer kept as the EKF's fallback height and the offboard-loss
     // action LAND (measured: touchdown 1.17 m/s, on the ground 0.4 m from where it was);
     // with PX4's defaults (no baro under vision-only, COM_OBL_RC_ACT Position) it ended
-    // 6.9 m up, its flight task failing for want of a position.
+    // 6.9 m up, its flight task failing for want of a position. ArduPilot lands on its GCS
+    // failsafe (hw/ardupilot.parm; measured: touchdown 0.59 m/s, 1.6 m from where it was);
+    // without it GUIDED_NOGPS levelled, held and drifted 41 m in 126 s.
     let params: &[(&str, f64)] = match fw {
         // (SITL has no RC: the hw file's Altitude action assumes a safety pilot.)
         Fw::Px4 => &[("COM_OBL_RC_ACT", 4.0)],
-        Fw::Ardupilot => &[("FS_GCS_ENABLE", 5.0), ("SYSID_MYGCS", 1.0)],
+        // ArduPilot: hw/ardupilot.parm's GCS failsafe on the companion's heartbeat.
+        Fw::Ardupilot => &[],
     };
     let Some(r) = fly(
         fw,
@@ -232,10 +235,6 @@ fn given_the_companion_gone_mid_flight_then_the_firmware_lands_px4() {
 }
 
 #[test]
-#[ignore = "measured 2026-12-18: real ArduPilot does not land. GUIDED_NOGPS's timeout levels \
-            and holds the climb rate; without the companion it also has no vision, and it drifted \
-            41 m in 126 s (EKF failsafe announced, not acted on in a non-position mode; \
-            FS_GCS_ENABLE 5 with SYSID_MYGCS 1 did not trigger). Open: sitl/firmware/README.md"]
 fn given_the_companion_gone_mid_flight_then_the_firmware_lands_ardupilot() {
     companion_gone_once(Fw::Ardupilot);
 }

@@ -939,11 +939,20 @@ fn heartbeat() -> MavMessage {
 fn service(shared: Arc<Shared>, mut rx: RxHalf, mut parser: FrameParser) {
     let mut buf = vec![0u8; 65_536];
     let mut next_hb = Instant::now();
+    // The heartbeat is due after a period of the wall clock or of the flight clock, whichever
+    // passes first. On the vehicle they are one clock. In a lockstep simulation the flight
+    // clock runs faster than the wall, and the autopilot counts our heartbeat's age on it:
+    // real ArduPilot with a GCS failsafe on the companion (FS_GCS_ENABLE) saw a 1 Hz
+    // wall-clock heartbeat as one every 5 s and refused to arm ("GCS failsafe on").
+    let period_ns = u64::try_from(shared.opts.heartbeat_period.as_nanos()).unwrap_or(u64::MAX);
+    let mut next_hb_flight = shared.opts.clock.now().ns;
     let datagram = shared.opts.endpoint.is_datagram();
     let mut last_peer: Option<SocketAddr> = None;
     while !shared.stop.load(Ordering::Relaxed) {
         let now = Instant::now();
-        if now >= next_hb {
+        let flight_ns = shared.opts.clock.now().ns;
+        if now >= next_hb || flight_ns >= next_hb_flight {
+            next_hb_flight = flight_ns.saturating_add(period_ns);
             let hb = heartbeat();
             let mut tx = lock(&shared.tx);
             if send_locked(&shared, &mut tx, &hb).is_ok() {
@@ -955,10 +964,7 @@ fn service(shared: Arc<Shared>, mut rx: RxHalf, mut parser: FrameParser) {
                 }
             }
             drop(tx);
-            next_hb += shared.opts.heartbeat_period;
-            if next_hb < now {
-                next_hb = now + shared.opts.heartbeat_period;
-            }
+            next_hb = now + shared.opts.heartbeat_period;
         }
         check_heartbeat_timeout(&shared, now);
         match rx.recv(&mut buf) {
