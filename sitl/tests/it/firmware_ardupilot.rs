@@ -59,6 +59,9 @@ fn real_ardupilot_flies_the_paper_lemniscate_picks_drops_lands_and_disarms() {
     );
     assert!(c.pos_rms_m <= 0.05, "pos_rms_m {}", c.pos_rms_m);
     assert!(c.pos_rms_pickdrop_m.is_some_and(|p| p <= 0.05), "{c:?}");
+    // The mass estimate settles after each payload step (an EKF origin at 488 m once made
+    // ArduPilot scale its thrust for thinner air: m̂ 7 % off, this 25.7 s).
+    assert!(c.mass_step_settle_s.is_some_and(|s| s <= 3.0), "{c:?}");
     let ground = f.truth[0].pos_w_m.z;
     let top = f.truth.iter().map(|t| t.pos_w_m.z).fold(f64::MIN, f64::max);
     assert!(

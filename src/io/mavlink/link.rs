@@ -58,8 +58,12 @@ pub const COMPANION_COMPONENT: u8 = 191;
 pub const PX4_DEFAULT_OFFBOARD_LOSS_S: f64 = 1.0;
 /// GUID_OPTIONS bit 3: "SetAttitudeTarget interprets Thrust As Thrust".
 /// The EKF origin Osprey gives an autopilot without GPS (latitude °, longitude °, altitude
-/// m): a fixed, valid point (PX4 SITL's default home). Indoors only its validity matters.
-pub const EKF_ORIGIN: (f64, f64, f64) = (47.397742, 8.545594, 488.0);
+/// m): a fixed, valid point (PX4 SITL's default home) at sea level. The altitude is not
+/// only a label: ArduPilot takes the origin's altitude as the barometer's field elevation
+/// and scales its motor output for the air density there. Measured on ArduPilot SITL: an
+/// origin at 488 m made every unit of thrust about 4.5 % stronger (m̂ 7 % off, a payload
+/// step no longer settled); at 0 m it flies as without an origin.
+pub const EKF_ORIGIN: (f64, f64, f64) = (47.397742, 8.545594, 0.0);
 pub const GUID_OPTIONS_THRUST: i64 = 8;
 /// PX4 wants at least this setpoint rate before it accepts OFFBOARD.
 pub const MIN_SETPOINT_RATE_HZ: f64 = 2.0;
