@@ -47,6 +47,11 @@
 //!   socket queue (kernel arrival → read) since the tick before: how far behind its stream
 //!   the reader was (the frame acted on is the newest and may be fresh even then); `null` in
 //!   `fast` mode.
+//! * `touchdown_m_s` — how fast the vehicle came down at the end: the highest descent speed
+//!   −ż (backward differences of the truth, or the mocap pose in a real flight) over the
+//!   0.3 s before its last sample more than 3 cm above where it started, and the step onto
+//!   the ground. `null` unless the flight flew (≥ 0.2 m up) and ends within 3 cm of its
+//!   starting height (landed where it took off from level ground).
 //! * `frames_rx`, `frames_dropped` — mocap frames given to the estimator; frames lost or
 //!   refused by it (non-finite, out of order, gated).
 //! * `setpoints_tx` — attitude + thrust setpoints sent to the autopilot.
@@ -99,6 +104,8 @@ pub struct Scorecard {
     pub mass_final_rel_err: Option<f64>,
     pub mass_settle_s: Option<f64>,
     pub mass_step_settle_s: Option<f64>,
+    #[serde(default)]
+    pub touchdown_m_s: Option<f64>,
     pub latency_p50_us: Option<f64>,
     pub latency_p99_us: Option<f64>,
     #[serde(default)]
@@ -147,6 +154,7 @@ impl Scorecard {
             ("mass_final_rel_err", o(self.mass_final_rel_err)),
             ("mass_settle_s", o(self.mass_settle_s)),
             ("mass_step_settle_s", o(self.mass_step_settle_s)),
+            ("touchdown_m_s", o(self.touchdown_m_s)),
             ("latency_p50_us", o(self.latency_p50_us)),
             ("latency_p99_us", o(self.latency_p99_us)),
             ("mocap_age_p50_ms", o(self.mocap_age_p50_ms)),
@@ -338,6 +346,12 @@ pub fn score_flight(
         mass_final_rel_err: masses.last().map(|(_, m, mt)| (m - mt).abs() / mt),
         mass_settle_s: settle,
         mass_step_settle_s: step_settle,
+        touchdown_m_s: touchdown_speed(
+            &truth
+                .iter()
+                .map(|t| (t.t_s, t.pos_w_m.z))
+                .collect::<Vec<_>>(),
+        ),
         latency_p50_us: percentile(&counts.latency_us, 50.0),
         latency_p99_us: percentile(&counts.latency_us, 99.0),
         mocap_age_p50_ms: percentile(&counts.mocap_age_ms, 50.0),
@@ -350,6 +364,30 @@ pub fn score_flight(
         crashed: truth.iter().any(|t| t.crashed),
         baselines: None,
     }
+}
+
+/// Above the starting height by more than this, the vehicle is off the ground (`touchdown_m_s`).
+pub const TOUCHDOWN_CLEARANCE_M: f64 = 0.03;
+/// The window before the last airborne sample in which `touchdown_m_s` looks, s.
+pub const TOUCHDOWN_WINDOW_S: f64 = 0.3;
+
+/// `touchdown_m_s` (module docs) from the vehicle's (t, z) track, z up.
+pub fn touchdown_speed(track: &[(f64, f64)]) -> Option<f64> {
+    let &(_, z0) = track.first()?;
+    let &(_, z_end) = track.last()?;
+    let airborne = |z: f64| z > z0 + TOUCHDOWN_CLEARANCE_M;
+    if !track.iter().any(|&(_, z)| z > z0 + 0.2) || airborne(z_end) {
+        return None;
+    }
+    let k = track.iter().rposition(|&(_, z)| airborne(z))?;
+    let t_contact = track[k].0;
+    // The pairs ending in the window, up to and including the step onto the ground.
+    track[..=(k + 1).min(track.len() - 1)]
+        .windows(2)
+        .filter(|w| w[1].0 >= t_contact - TOUCHDOWN_WINDOW_S && w[1].0 > w[0].0)
+        .map(|w| (w[0].1 - w[1].1) / (w[1].0 - w[0].0))
+        .filter(|v| v.is_finite())
+        .reduce(f64::max)
 }
 
 /// One payload event seen by [`settle_times`]: when, and the true total mass after it.
@@ -525,6 +563,55 @@ mod tests {
         assert_eq!(settle_times(&s, &[]), (None, None));
     }
 
+    /// A 120 Hz track: on the ground at 0.1 m, up to 1.1 m, down at `v` m/s onto the ground.
+    fn landing_track(v: f64, end_z: f64) -> Vec<(f64, f64)> {
+        let dt = 1.0 / 120.0;
+        let mut out = Vec::new();
+        let mut t = 0.0;
+        for k in 0..600 {
+            let z = 0.1 + (k as f64 / 300.0).min(1.0);
+            out.push((t, z));
+            t += dt;
+        }
+        let mut z = 1.1;
+        while z > end_z {
+            z = (z - v * dt).max(end_z);
+            out.push((t, z));
+            t += dt;
+        }
+        for _ in 0..240 {
+            out.push((t, end_z));
+            t += dt;
+        }
+        out
+    }
+
+    #[test]
+    fn given_a_landing_at_a_steady_speed_then_touchdown_is_that_speed() {
+        for v in [0.3, 0.7, 1.24] {
+            let got = touchdown_speed(&landing_track(v, 0.1)).unwrap();
+            assert!((got - v).abs() < 1e-6, "{v}: {got}");
+        }
+    }
+
+    #[test]
+    fn given_a_flight_that_does_not_end_on_its_ground_then_there_is_no_touchdown() {
+        // Ends hovering 0.5 m up.
+        assert_eq!(touchdown_speed(&landing_track(0.7, 0.6)), None);
+        // Never flew: 1 cm of noise on the ground.
+        let ground: Vec<(f64, f64)> = (0..100)
+            .map(|k| (k as f64 / 120.0, 0.1 + 0.01 * (k % 2) as f64))
+            .collect();
+        assert_eq!(touchdown_speed(&ground), None);
+        assert_eq!(touchdown_speed(&[]), None);
+        // A NaN sample in the descent is skipped, not propagated.
+        let mut t = landing_track(0.5, 0.1);
+        let n = t.len() - 250;
+        t[n].1 = f64::NAN;
+        let got = touchdown_speed(&t).unwrap();
+        assert!((got - 0.5).abs() < 1e-6, "{got}");
+    }
+
     #[test]
     fn the_json_has_every_scorecard_key_of_the_design() {
         let card = Scorecard {
@@ -546,6 +633,7 @@ mod tests {
             mass_final_rel_err: Some(0.01),
             mass_settle_s: None,
             mass_step_settle_s: None,
+            touchdown_m_s: None,
             latency_p50_us: None,
             latency_p99_us: None,
             mocap_age_p50_ms: None,

@@ -756,6 +756,12 @@ fn score(
         mass_final_rel_err: final_rel,
         mass_settle_s: settle,
         mass_step_settle_s: step_settle,
+        touchdown_m_s: scorecard::touchdown_speed(
+            &trace
+                .iter()
+                .map(|s| (s.t_s, s.pos_w_m.z))
+                .collect::<Vec<_>>(),
+        ),
         latency_p50_us: None,
         latency_p99_us: None,
         mocap_age_p50_ms: None,
