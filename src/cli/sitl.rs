@@ -238,8 +238,30 @@ fn table(cards: &[&Scorecard]) -> String {
     out
 }
 
-fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
+/// `--autopilot` of `osprey sitl` and `osprey tune`: `px4` / `ardupilot` (the emulator's
+/// personality) or `px4-sitl:PATH` / `ardupilot-sitl:PATH` (real firmware).
+pub(crate) fn parse_autopilot(
+    s: &str,
+) -> Result<
+    (
+        Option<osprey_sitl::fc::Personality>,
+        Option<osprey_sitl::firmware::FirmwareSpec>,
+    ),
+    String,
+> {
     use osprey_sitl::fc::Personality;
+    match s {
+        "px4" => Ok((Some(Personality::Px4), None)),
+        "ardupilot" => Ok((Some(Personality::Ardupilot), None)),
+        other if other.contains(':') => other.parse().map(|spec| (None, Some(spec))),
+        other => Err(format!(
+            "{other:?}: expected px4, ardupilot (the emulator), px4-sitl:PATH or \
+             ardupilot-sitl:PATH (real firmware)"
+        )),
+    }
+}
+
+fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
     use osprey_sitl::wire::{self, WireError, WireOptions};
     use osprey_sitl::world::Pacing;
     if args.compare || args.attitude.is_some() {
@@ -247,26 +269,11 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(EXIT_USAGE));
     }
     let gains: GainSet = args.gains.parse().map_err(anyhow::Error::msg)?;
-    let mut firmware = None;
-    let personality = match args.autopilot.as_deref() {
-        None => None,
-        Some("px4") => Some(Personality::Px4),
-        Some("ardupilot") => Some(Personality::Ardupilot),
-        Some(other) if other.contains(':') => match other.parse() {
-            Ok(spec) => {
-                firmware = Some(spec);
-                None
-            }
-            Err(e) => {
-                eprintln!("error: --autopilot {e}");
-                return Ok(ExitCode::from(EXIT_USAGE));
-            }
-        },
-        Some(other) => {
-            eprintln!(
-                "error: --autopilot {other:?}: expected px4, ardupilot (the emulator), \
-                 px4-sitl:PATH or ardupilot-sitl:PATH (real firmware)"
-            );
+    let (personality, firmware) = match args.autopilot.as_deref().map(parse_autopilot) {
+        None => (None, None),
+        Some(Ok(choice)) => choice,
+        Some(Err(e)) => {
+            eprintln!("error: --autopilot {e}");
             return Ok(ExitCode::from(EXIT_USAGE));
         }
     };

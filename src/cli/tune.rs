@@ -1,5 +1,5 @@
 //! `osprey tune [--from-log FLIGHT.mcap] [--config FILE] [--mass-kg M] [--quick]
-//! [--duration-s S] [--out-dir DIR] [--jobs N] [--top N]`: sweep the mass projection bounds
+//! [--duration-s S] [--out-dir DIR] [--jobs N] [--top N] [--autopilot AUTOPILOT]`: sweep the mass projection bounds
 //! and the adaptive/robust gains in the fast SITL (`osprey_sitl::tune`, whose docs define the
 //! sweep and the cost), print the ranking, the comparison with the paper's [0.8, 1.8] kg and a
 //! config snippet; write `tune.csv` and `tune-heatmap.svg` to `--out-dir`.
@@ -9,6 +9,11 @@
 //! log's config, else the defaults); with `--from-log`, ρm and ε come from the log's config
 //! and d from the disturbance level the flight's robust term estimated. The simulated
 //! vehicle flies the centre mass.
+//!
+//! `--autopilot` flies every case in the wire SITL against that autopilot instead of the
+//! fast SITL's emulated inner loop: `px4` / `ardupilot` (the emulator) or `px4-sitl:PATH` /
+//! `ardupilot-sitl:PATH` (real firmware), so the gains are tuned on the inner loop the
+//! vehicle really has. Every flight's log goes to `--out-dir`/flights.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -47,10 +52,27 @@ pub struct TuneArgs {
     /// Settings to list.
     #[arg(long, default_value_t = 5)]
     pub top: usize,
+    /// Fly the cases in the wire SITL against this autopilot: px4 or ardupilot (the
+    /// emulator), px4-sitl:PATH or ardupilot-sitl:PATH (real firmware; one flight at a time
+    /// unless --jobs says otherwise). Default: the fast SITL.
+    #[arg(long, value_name = "AUTOPILOT")]
+    pub autopilot: Option<String>,
 }
 
 pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
     let mut notes = Vec::new();
+    let backend = match args.autopilot.as_deref().map(super::sitl::parse_autopilot) {
+        None => tune::Backend::Fast,
+        Some(Ok((personality, firmware))) => tune::Backend::Wire(tune::WireBackend {
+            personality,
+            firmware,
+            log_dir: args.out_dir.join("flights"),
+        }),
+        Some(Err(e)) => {
+            eprintln!("error: --autopilot {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
     let identified = match &args.from_log {
         Some(path) => {
             let log = match osprey::log::reader::read_file(path) {
@@ -120,13 +142,20 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
     } else {
         SweepSpec::default_sweep(centre, quad_mass, duration)
     };
-    let spec = match spec {
+    let mut spec = match spec {
         Ok(s) => s,
         Err(e) => {
             eprintln!("error: {e}");
             return Ok(ExitCode::from(EXIT_USAGE));
         }
     };
+    // Real firmware: one instance at a time by default (each takes a core or more of its
+    // own, and its lockstep gains nothing from a second one on a small machine).
+    let jobs = match &backend {
+        tune::Backend::Wire(w) if w.firmware.is_some() => Some(args.jobs.unwrap_or(1)),
+        _ => args.jobs,
+    };
+    spec.backend = backend;
     let total = spec.total_runs();
     let bar = indicatif::ProgressBar::new(total as u64);
     bar.set_style(
@@ -136,7 +165,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
         .progress_chars("=> "),
     );
-    let report = tune::sweep(spec, &base, args.jobs, &|| bar.inc(1))?;
+    let report = tune::sweep(spec, &base, jobs, &|| bar.inc(1))?;
     bar.finish_and_clear();
 
     std::fs::create_dir_all(&args.out_dir)
@@ -209,6 +238,7 @@ pub fn summary(report: &Report, top: usize, notes: &[String]) -> String {
         "centre: mass {:.3} kg ({}), ρm {}, d {} m/s², ε {} m/s\n",
         c.mass_kg, c.source, c.rho_m, c.robust_d_m_s2, c.robust_eps_m_s
     ));
+    o.push_str(&format!("flown on: {}\n", spec.backend.describe()));
     for n in notes {
         o.push_str(&format!("note: {n}\n"));
     }

@@ -224,3 +224,25 @@ fn given_a_log_without_a_flight_when_tuned_from_it_then_it_says_why() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("not an MCAP file"));
 }
+
+#[test]
+fn given_an_unknown_autopilot_when_tuned_then_it_is_a_usage_error_naming_the_choices() {
+    let d = dir("bad-autopilot");
+    for bad in ["betaflight", "px4-sitl:"] {
+        let o = osprey(&[
+            "tune",
+            "--quick",
+            "--autopilot",
+            bad,
+            "--out-dir",
+            d.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{bad}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("--autopilot") && err.contains("px4-sitl:PATH"),
+            "{bad}: {err}"
+        );
+        assert!(!d.join("tune.csv").exists(), "{bad}: nothing flown");
+    }
+}

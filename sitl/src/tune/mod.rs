@@ -42,10 +42,22 @@
 //! projection's purpose) more tightly at no measured cost.
 //!
 //! Everything is deterministic: same spec and config → same costs (wall times aside).
+//!
+//! # What flies the cases ([`Backend`])
+//!
+//! By default the fast SITL: the plant and the companion's core in one process, with the
+//! emulated inner loop — hundreds of flights a minute. The adaptive gains are only right for
+//! the inner loop the vehicle really has, so a sweep can instead fly every case in the wire
+//! SITL ([`crate::wire`], the `osprey fly` code path over MAVLink, NatNet and the servo bus)
+//! against the emulated autopilot or against real PX4 / ArduPilot SITL firmware flying the
+//! same coupled plant (`osprey tune --autopilot px4-sitl:PATH`). Firmware runs lockstep, so
+//! those costs are as deterministic as the firmware's own estimator allows; each flight's log
+//! (and the firmware's run directory) is kept in the backend's `log_dir`.
 
 pub mod heatmap;
 pub mod identify;
 
+use std::path::PathBuf;
 use std::time::Instant;
 
 use osprey::config::{Config, PositionConfig};
@@ -255,6 +267,46 @@ pub struct Grid {
     pub robust_eps: Vec<f64>,
 }
 
+/// What flies every case (module docs).
+#[derive(Debug, Clone, Default)]
+pub enum Backend {
+    /// The fast SITL with its emulated inner loop ([`crate::fast`]).
+    #[default]
+    Fast,
+    /// The wire SITL against an autopilot over MAVLink ([`crate::wire`]).
+    Wire(WireBackend),
+}
+
+/// The wire SITL's autopilot for a sweep.
+#[derive(Debug, Clone)]
+pub struct WireBackend {
+    /// The emulator's personality (ignored when `firmware` is set).
+    pub personality: Option<crate::fc::Personality>,
+    /// Real firmware instead of the emulator.
+    pub firmware: Option<crate::firmware::FirmwareSpec>,
+    /// Where every flight's log and the firmware's run directories go.
+    pub log_dir: PathBuf,
+}
+
+impl Backend {
+    /// What the sweep flew on, for the summary and the CSV.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Fast => "the fast SITL (emulated inner loop)".into(),
+            Self::Wire(WireBackend {
+                firmware: Some(fw), ..
+            }) => format!("{} firmware, wire SITL (lockstep)", fw.name()),
+            Self::Wire(WireBackend { personality, .. }) => format!(
+                "the emulated {} autopilot, wire SITL (lockstep)",
+                match personality {
+                    Some(crate::fc::Personality::Ardupilot) => "ArduPilot",
+                    _ => "PX4",
+                }
+            ),
+        }
+    }
+}
+
 /// Everything a sweep needs.
 #[derive(Debug, Clone)]
 pub struct SweepSpec {
@@ -264,6 +316,8 @@ pub struct SweepSpec {
     /// The simulated vehicle's frame mass, so that its total (frame + arm) is the centre
     /// mass; `None` = the vehicle file's.
     pub quad_mass_kg: Option<f64>,
+    /// What flies the cases.
+    pub backend: Backend,
 }
 
 impl SweepSpec {
@@ -292,6 +346,7 @@ impl SweepSpec {
                 robust_eps: vec![0.5, 1.0, 2.0],
             },
             quad_mass_kg,
+            backend: Backend::Fast,
         })
     }
 
@@ -317,6 +372,7 @@ impl SweepSpec {
                 robust_eps: vec![1.0],
             },
             quad_mass_kg,
+            backend: Backend::Fast,
         })
     }
 
@@ -464,9 +520,26 @@ pub fn run_cost(
 
 /// Fraction of the trace after `from_s` with m̂ within `tol_kg` of a bound.
 pub fn pinned_fraction(flight: &Flight, from_s: f64, lo: f64, hi: f64, tol_kg: f64) -> f64 {
+    pinned_fraction_of(
+        flight.trace.iter().map(|s| (s.t_s, s.mass_est_kg)),
+        from_s,
+        lo,
+        hi,
+        tol_kg,
+    )
+}
+
+/// [`pinned_fraction`] of any (t, m̂) series.
+pub fn pinned_fraction_of(
+    samples: impl Iterator<Item = (f64, Option<f64>)>,
+    from_s: f64,
+    lo: f64,
+    hi: f64,
+    tol_kg: f64,
+) -> f64 {
     let (mut n, mut pinned) = (0u64, 0u64);
-    for s in flight.trace.iter().filter(|s| s.t_s >= from_s) {
-        if let Some(m) = s.mass_est_kg {
+    for (_, m) in samples.filter(|(t, _)| *t >= from_s) {
+        if let Some(m) = m {
             n += 1;
             if m - lo <= tol_kg || hi - m <= tol_kg {
                 pinned += 1;
@@ -482,7 +555,6 @@ pub fn pinned_fraction(flight: &Flight, from_s: f64, lo: f64, hi: f64, tol_kg: f
 
 /// Score a finished flight of `setting`.
 pub fn score_flight(flight: &Flight, case: &Case, setting: &Setting, cfg: &Config) -> RunScore {
-    let card = &flight.card;
     let pinned = pinned_fraction(
         flight,
         case.scenario.score_from_s(),
@@ -490,6 +562,45 @@ pub fn score_flight(flight: &Flight, case: &Case, setting: &Setting, cfg: &Confi
         setting.mass_max_kg,
         cfg.guards.mass_pinned_tol_kg,
     );
+    score_card(
+        &flight.card,
+        pinned,
+        flight.trace.last().and_then(|s| s.mass_est_kg),
+    )
+}
+
+/// Score a wire flight of `setting`: the pinned fraction and the final m̂ over the
+/// companion's own trace while its mission flew (its scenario time starts at take-off,
+/// `flying_from_s`; the landing after the scenario is not scored: on the ground m̂ drifts
+/// to a bound, which is no fault of the bounds).
+pub fn score_wire_flight(
+    flight: &crate::wire::WireFlight,
+    case: &Case,
+    setting: &Setting,
+    cfg: &Config,
+) -> RunScore {
+    let trace: Vec<_> = flight.report.trace.iter().filter(|r| r.flying).collect();
+    let from = flight.report.flying_from_s.unwrap_or(0.0) + case.scenario.score_from_s();
+    let pinned = pinned_fraction_of(
+        trace.iter().map(|r| (r.t_s, r.mass_est_kg)),
+        from,
+        setting.mass_min_kg,
+        setting.mass_max_kg,
+        cfg.guards.mass_pinned_tol_kg,
+    );
+    score_card(
+        &flight.card,
+        pinned,
+        trace.iter().rev().find_map(|r| r.mass_est_kg),
+    )
+}
+
+/// A flight's [`RunScore`] from its scorecard and pinned fraction.
+fn score_card(
+    card: &osprey::scorecard::Scorecard,
+    pinned: f64,
+    mass_final_kg: Option<f64>,
+) -> RunScore {
     let failsafes: Vec<String> = card
         .failsafes
         .iter()
@@ -509,7 +620,7 @@ pub fn score_flight(flight: &Flight, case: &Case, setting: &Setting, cfg: &Confi
         ),
         failsafes,
         crashed: card.crashed,
-        mass_final_kg: flight.trace.last().and_then(|s| s.mass_est_kg),
+        mass_final_kg,
     }
 }
 
@@ -522,6 +633,17 @@ pub fn fly(
 ) -> Result<RunScore, String> {
     let mut cfg = base.clone();
     cfg.position = setting.apply(&base.position, spec.centre.mass_kg);
+    if let Backend::Wire(w) = &spec.backend {
+        let opts = crate::wire::WireOptions {
+            personality: w.personality,
+            firmware: w.firmware.clone(),
+            log_dir: w.log_dir.clone(),
+            quad_mass_kg: spec.quad_mass_kg,
+            ..crate::wire::WireOptions::default()
+        };
+        let flight = crate::wire::run(&case.scenario, &cfg, &opts).map_err(|e| e.to_string())?;
+        return Ok(score_wire_flight(&flight, case, setting, &cfg));
+    }
     let cfg = fast::companion_config(&case.scenario, &cfg, GainSet::Default)
         .map_err(|e| e.to_string())?;
     let opts = RunOptions {

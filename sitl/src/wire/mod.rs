@@ -97,6 +97,8 @@ pub struct WireOptions {
     pub firmware: Option<crate::firmware::FirmwareSpec>,
     /// Firmware parameters over Osprey's (`NAME`, value), e.g. a failsafe's action.
     pub firmware_params: Vec<(String, f64)>,
+    /// The plant's frame mass instead of the vehicle file's, kg (`osprey tune`).
+    pub quad_mass_kg: Option<f64>,
 }
 
 impl Default for WireOptions {
@@ -120,6 +122,7 @@ impl Default for WireOptions {
             personality: None,
             firmware: None,
             firmware_params: Vec::new(),
+            quad_mass_kg: None,
         }
     }
 }
@@ -283,6 +286,7 @@ pub fn run(
         });
     }
     wc.seed = opts.seed;
+    wc.quad_mass_kg = opts.quad_mass_kg;
     wc.pacing = opts.pacing;
     wc.servo_mounts = WorldConfig::mounts_from(&cfg.arm);
     wc.vehicle_body = cfg.mocap.vehicle_body.clone();

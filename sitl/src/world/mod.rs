@@ -165,6 +165,9 @@ pub struct WorldConfig {
     /// Fly real firmware instead of the emulator (`personality`, `fc_params` and
     /// `fc_signing` then do not apply; the firmware's own parameters do).
     pub firmware: Option<FirmwareWorld>,
+    /// The vehicle's frame mass instead of the vehicle file's, kg (`osprey tune` flies the
+    /// mass it identified); the firmware's hover thrust follows it.
+    pub quad_mass_kg: Option<f64>,
 }
 
 /// Real firmware as the world's autopilot.
@@ -198,6 +201,7 @@ impl WorldConfig {
             fc_signing: None,
             mocap_duplicates: false,
             publish_clock: None,
+            quad_mass_kg: None,
             firmware: None,
         }
     }
@@ -240,6 +244,8 @@ pub enum WorldError {
     Payload { t_s: f64, message: String },
     #[error(transparent)]
     Firmware(crate::firmware::FirmwareError),
+    #[error("world setup: {0}")]
+    Setup(String),
 }
 
 fn io(what: &'static str) -> impl FnOnce(std::io::Error) -> WorldError {
@@ -379,7 +385,13 @@ impl SimWorld {
         let fault_schedule = cfg.faults;
         let vehicle_body = cfg.vehicle_body.clone();
         let seed = cfg.seed.unwrap_or(sc.seed);
-        let params = sc.vehicle_params()?;
+        let mut params = sc.vehicle_params()?;
+        if let Some(m) = cfg.quad_mass_kg {
+            params.quad.mass_kg = m;
+            params
+                .validate()
+                .map_err(|e| WorldError::Setup(format!("quad_mass_kg = {m}: {e}")))?;
+        }
         let env = EnvironmentParams {
             wind: sc.wind.clone(),
             ..EnvironmentParams::default()

@@ -16,6 +16,7 @@ mod plant_params;
 mod plant_payload;
 mod plant_wind;
 mod security;
+mod tune_wire;
 mod wire_durability;
 mod wire_faults;
 mod wire_policy;
