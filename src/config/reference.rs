@@ -255,6 +255,24 @@ pub const FIELDS: &[Field] = &[
         OneOf(&["true", "false"]),
         "Drop and count unsigned frames from the autopilot (needs signing_key_file).",
     ),
+    f(
+        "autopilot.ekf_origin_lat_deg",
+        "°",
+        Range(-90.0, 90.0),
+        "Latitude of the EKF origin Osprey sets on ArduPilot without GPS (any fixed point serves indoors).",
+    ),
+    f(
+        "autopilot.ekf_origin_lon_deg",
+        "°",
+        Range(-180.0, 180.0),
+        "Longitude of that EKF origin.",
+    ),
+    f(
+        "autopilot.ekf_origin_alt_m",
+        "m",
+        Range(-500.0, 9000.0),
+        "Altitude of that EKF origin above sea level: ArduPilot scales its motor output for the air density there. The lab's elevation on a vehicle; 0 in SITL (sea-level air).",
+    ),
     f("arm.port", "", Text, "Serial device of the U2D2."),
     f(
         "arm.baud",

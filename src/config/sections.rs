@@ -178,6 +178,14 @@ pub struct AutopilotConfig {
     pub signing_key_file: Option<String>,
     /// Drop (and count) unsigned frames from the autopilot; needs `signing_key_file`.
     pub require_signing: bool,
+    /// The EKF origin Osprey gives ArduPilot (SET_GPS_GLOBAL_ORIGIN): latitude, °.
+    pub ekf_origin_lat_deg: f64,
+    /// … longitude, °.
+    pub ekf_origin_lon_deg: f64,
+    /// … altitude above mean sea level, m. ArduPilot takes it as the barometer's field
+    /// elevation and scales its motor output for the air density there: the lab's real
+    /// elevation on a vehicle, 0 in SITL (the plant flies in sea-level air).
+    pub ekf_origin_alt_m: f64,
 }
 
 impl Default for AutopilotConfig {
@@ -197,6 +205,9 @@ impl Default for AutopilotConfig {
             gcs_allow_commands: false,
             signing_key_file: None,
             require_signing: false,
+            ekf_origin_lat_deg: crate::io::mavlink::link::EKF_ORIGIN.0,
+            ekf_origin_lon_deg: crate::io::mavlink::link::EKF_ORIGIN.1,
+            ekf_origin_alt_m: crate::io::mavlink::link::EKF_ORIGIN.2,
         }
     }
 }

@@ -235,11 +235,11 @@ fn given_the_paper_lemniscate_then_it_comes_to_rest_and_lands_where_it_stopped()
 fn given_the_ardupilot_personality_when_the_companion_engages_then_it_sets_the_ekf_origin() {
     let mut s = scenario();
     s.duration_s = 4.0;
-    let fly = |p: Personality, tag: &str| {
+    let fly_with = |cfg: &Config, p: Personality, tag: &str| {
         let dir = log_dir(tag);
         let f = wire::run(
             &s,
-            &Config::default(),
+            cfg,
             &WireOptions {
                 log_dir: dir.clone(),
                 personality: Some(p),
@@ -250,6 +250,7 @@ fn given_the_ardupilot_personality_when_the_companion_engages_then_it_sets_the_e
         let _ = std::fs::remove_dir_all(&dir);
         f
     };
+    let fly = |p: Personality, tag: &str| fly_with(&Config::default(), p, tag);
     let ap = fly(Personality::Ardupilot, "origin-ap");
     assert!(!ap.card.crashed);
     let (lat, lon, _) = ap.autopilot_ekf_origin.expect("no EKF origin set");
@@ -260,4 +261,14 @@ fn given_the_ardupilot_personality_when_the_companion_engages_then_it_sets_the_e
     );
     let px4 = fly(Personality::Px4, "origin-px4");
     assert_eq!(px4.autopilot_ekf_origin, None);
+    // A lab at 1600 m says where it is (`autopilot.ekf_origin_*`), and that is what is sent.
+    let mut cfg = Config::default();
+    cfg.autopilot.ekf_origin_lat_deg = 39.7392;
+    cfg.autopilot.ekf_origin_lon_deg = -104.9903;
+    cfg.autopilot.ekf_origin_alt_m = 1600.0;
+    let lab = fly_with(&cfg, Personality::Ardupilot, "origin-lab");
+    assert_eq!(
+        lab.autopilot_ekf_origin,
+        Some((397_392_000, -1_049_903_000, 1_600_000))
+    );
 }

@@ -57,8 +57,9 @@ pub const COMPANION_COMPONENT: u8 = 191;
 /// PX4's default COM_OF_LOSS_T, used until the parameter has been read.
 pub const PX4_DEFAULT_OFFBOARD_LOSS_S: f64 = 1.0;
 /// GUID_OPTIONS bit 3: "SetAttitudeTarget interprets Thrust As Thrust".
-/// The EKF origin Osprey gives an autopilot without GPS (latitude °, longitude °, altitude
-/// m): a fixed, valid point (PX4 SITL's default home) at sea level. The altitude is not
+/// The default EKF origin Osprey gives an autopilot without GPS (latitude °, longitude °,
+/// altitude m; config `autopilot.ekf_origin_*`): a fixed, valid point (PX4 SITL's default
+/// home) at sea level. The altitude is not
 /// only a label: ArduPilot takes the origin's altitude as the barometer's field elevation
 /// and scales its motor output for the air density there. Measured on ArduPilot SITL: an
 /// origin at 488 m made every unit of thrust about 4.5 % stronger (m̂ 7 % off, a payload
@@ -97,6 +98,9 @@ pub struct LinkOptions {
     /// The clock of setpoint `time_boot_ms`, vision capture stamps and TIMESYNC replies.
     pub clock: Arc<dyn Clock>,
     pub event_capacity: usize,
+    /// The EKF origin for ArduPilot (latitude °, longitude °, altitude m); [`EKF_ORIGIN`]
+    /// unless the config says otherwise.
+    pub ekf_origin: (f64, f64, f64),
 }
 
 impl LinkOptions {
@@ -118,6 +122,7 @@ impl LinkOptions {
             confirm_timeout: Duration::from_millis(2500),
             clock: Arc::new(MonotonicClock::new()),
             event_capacity: 4096,
+            ekf_origin: EKF_ORIGIN,
         }
     }
 
@@ -127,6 +132,11 @@ impl LinkOptions {
         o.target_component = cfg.target_component;
         o.own_system = cfg.companion_system;
         o.own_component = cfg.companion_component;
+        o.ekf_origin = (
+            cfg.ekf_origin_lat_deg,
+            cfg.ekf_origin_lon_deg,
+            cfg.ekf_origin_alt_m,
+        );
         if let Some(path) = &cfg.signing_key_file {
             o.signing = Some(SigningOptions {
                 key: SigningKey::load(std::path::Path::new(path))?,
@@ -725,7 +735,8 @@ impl Link {
         }
     }
 
-    /// SET_GPS_GLOBAL_ORIGIN at [`EKF_ORIGIN`]. ArduPilot's EKF3 on external navigation has
+    /// SET_GPS_GLOBAL_ORIGIN at the options' `ekf_origin` (`autopilot.ekf_origin_*`, by
+    /// default [`EKF_ORIGIN`]). ArduPilot's EKF3 on external navigation has
     /// no origin without GPS, and its LAND without a position estimate (the mocap lost)
     /// then works on location (0, 0, 0): real ArduPilot SITL stopped there with "PANIC:
     /// Should not be called on invalid location" (on a flight controller, an internal
@@ -737,7 +748,7 @@ impl Link {
     pub fn send_ekf_origin(&self) -> Result<(), LinkError> {
         use ::mavlink::dialects::ardupilotmega::SET_GPS_GLOBAL_ORIGIN_DATA;
         let (sys, _) = self.target();
-        let (lat, lon, alt_m) = EKF_ORIGIN;
+        let (lat, lon, alt_m) = self.shared.opts.ekf_origin;
         self.send(&MavMessage::SET_GPS_GLOBAL_ORIGIN(
             SET_GPS_GLOBAL_ORIGIN_DATA {
                 latitude: (lat * 1e7).round() as i32,
