@@ -21,7 +21,22 @@ fn log_dir(name: &str) -> PathBuf {
     d
 }
 
-fn pinning_on(tag: &str, personality: Option<Personality>, firmware: Option<FirmwareSpec>) {
+/// Whether the wider bounds also cost less: they do where the inner loop holds the vehicle
+/// level through the pick (the emulator, PX4). Real ArduPilot does not (measured: the pick
+/// at reach throws the vehicle ≈ 1 m sideways, m̂ swings 1.9–2.6 kg and touches 2.6, and the
+/// paper's bound, by clamping that swing, costs less: 67.7 vs 78.7).
+#[derive(Clone, Copy, PartialEq)]
+enum Wider {
+    Cheaper,
+    NotCompared,
+}
+
+fn pinning_on(
+    tag: &str,
+    personality: Option<Personality>,
+    firmware: Option<FirmwareSpec>,
+    wider: Wider,
+) {
     let dir = log_dir(tag);
     // The simulated vehicle 0.1 kg heavier than the file's (1.34 kg in all).
     let frame_kg = Case::new(Figure::HoverReach, 0.0, 1, 20.0)
@@ -62,8 +77,15 @@ fn pinning_on(tag: &str, personality: Option<Personality>, firmware: Option<Firm
     assert!(paper.failsafes.is_empty() && wide.failsafes.is_empty());
     // Carried from 8.6 s to 17 s of 24 (after a 5 s take-off): about 40 % of the window.
     assert!(paper.pinned_frac > 0.2, "{paper:?}");
-    assert_eq!(wide.pinned_frac, 0.0, "{wide:?}");
-    assert!(wide.cost < paper.cost, "{wide:?} vs {paper:?}");
+    if wider == Wider::Cheaper {
+        assert_eq!(wide.pinned_frac, 0.0, "{wide:?}");
+        assert!(wide.cost < paper.cost, "{wide:?} vs {paper:?}");
+    } else {
+        assert!(
+            wide.pinned_frac < paper.pinned_frac / 4.0,
+            "{wide:?} vs {paper:?}"
+        );
+    }
     // After the drop the estimate is back at the vehicle's true (overridden) mass.
     let m = wide.mass_final_kg.unwrap();
     assert!(
@@ -82,7 +104,12 @@ fn pinning_on(tag: &str, personality: Option<Personality>, firmware: Option<Firm
 #[test]
 fn given_the_emulated_ardupilot_when_tuned_on_the_wire_then_the_paper_bounds_pin_and_wider_ones_do_not()
  {
-    pinning_on("emulated-ardupilot", Some(Personality::Ardupilot), None);
+    pinning_on(
+        "emulated-ardupilot",
+        Some(Personality::Ardupilot),
+        None,
+        Wider::Cheaper,
+    );
 }
 
 fn firmware(var: &str, test: &str) -> Option<PathBuf> {
@@ -98,17 +125,23 @@ fn firmware(var: &str, test: &str) -> Option<PathBuf> {
 #[test]
 fn given_px4_sitl_when_tuned_on_it_then_the_paper_bounds_pin_and_wider_ones_do_not() {
     if let Some(bin) = firmware("OSPREY_PX4_BIN", "tune_wire px4") {
-        pinning_on("px4-sitl", None, Some(FirmwareSpec::Px4Sitl(bin)));
+        pinning_on(
+            "px4-sitl",
+            None,
+            Some(FirmwareSpec::Px4Sitl(bin)),
+            Wider::Cheaper,
+        );
     }
 }
 
 #[test]
-fn given_ardupilot_sitl_when_tuned_on_it_then_the_paper_bounds_pin_and_wider_ones_do_not() {
+fn given_ardupilot_sitl_when_tuned_on_it_then_the_paper_bounds_pin_and_wider_ones_pin_less() {
     if let Some(bin) = firmware("OSPREY_ARDUPILOT_BIN", "tune_wire ardupilot") {
         pinning_on(
             "ardupilot-sitl",
             None,
             Some(FirmwareSpec::ArdupilotSitl(bin)),
+            Wider::NotCompared,
         );
     }
 }
