@@ -303,7 +303,120 @@ pub fn summary(report: &Report, top: usize, notes: &[String]) -> String {
             ));
         }
     }
-    o.push_str("\n# paste into the vehicle config (osprey tune):\n");
-    o.push_str(&rec.setting.snippet(c.mass_kg));
+    // A winner whose bounds exclude a mass the vehicle really flies wins by clamping m̂
+    // (the bound stops an overshoot the inner loop causes, e.g. real ArduPilot SITL's slow
+    // answer to a payload's torque): flying it pins m̂ and raises `mass_pinned` whenever
+    // that payload is carried. Say so, and give the best setting that contains every mass.
+    let mut paste = rec;
+    if !rec.contains_truth {
+        o.push_str(
+            "\nwarning: the recommended bounds exclude a true mass: they win by clamping m̂, \
+             which hides what limits the tracking (look at the attitude tracking in the \
+             flights' logs); flown with that payload, m̂ pins and mass_pinned is raised\n",
+        );
+        match report.ranked.iter().find(|s| s.contains_truth) {
+            Some(safe) => {
+                o.push_str(&format!(
+                    "best that contains every true mass: {}\n",
+                    setting_line(safe)
+                ));
+                paste = safe;
+            }
+            None => o.push_str("no setting swept contains every true mass\n"),
+        }
+    }
+    o.push_str(&format!(
+        "\n# paste into the vehicle config (osprey tune{}):\n",
+        if std::ptr::eq(paste, rec) {
+            ""
+        } else {
+            "; the best setting that contains every true mass"
+        }
+    ));
+    o.push_str(&paste.setting.snippet(c.mass_kg));
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use osprey::config::PositionConfig;
+    use osprey_sitl::tune::{Centre, RunScore, SettingScore, Stage};
+
+    fn scored(lo: f64, hi: f64, cost: f64, contains_truth: bool) -> SettingScore {
+        SettingScore {
+            setting: tune::Setting {
+                mass_min_kg: lo,
+                mass_max_kg: hi,
+                rho_m: 0.3,
+                robust_d_m_s2: 0.2,
+                robust_eps_m_s: 0.5,
+            },
+            stage: Stage::Bounds,
+            runs: vec![Ok(RunScore {
+                pos_rms_m: 0.2,
+                pos_rms_pickdrop_m: Some(0.3),
+                pinned_frac: 0.3,
+                failsafes: vec![],
+                crashed: false,
+                mass_final_kg: Some(1.34),
+                cost,
+            })],
+            cost,
+            cost_worst: cost,
+            contains_truth,
+        }
+    }
+
+    fn report(ranked: Vec<SettingScore>) -> Report {
+        let centre = Centre::new(1.34, &PositionConfig::default(), "test");
+        let mut spec = SweepSpec::quick(centre, None, 30.0).unwrap();
+        spec.cases.truncate(1);
+        Report {
+            spec,
+            ranked,
+            stage1: vec![],
+            runs: 1,
+            wall_s: 1.0,
+            threads: 1,
+        }
+    }
+
+    /// Measured on real ArduPilot SITL (`--quick`): [0.87, 1.75] kg ranked first for a
+    /// 1.84 kg case. The summary warns and pastes the best setting that contains every mass.
+    #[test]
+    fn given_a_winner_that_excludes_a_true_mass_then_the_summary_warns_and_pastes_one_that_contains_it()
+     {
+        let r = report(vec![
+            scored(0.87, 1.75, 32.4, false),
+            scored(1.21, 2.02, 39.7, true),
+        ]);
+        let s = summary(&r, 5, &[]);
+        assert!(
+            s.contains("warning: the recommended bounds exclude a true mass"),
+            "{s}"
+        );
+        assert!(
+            s.contains("best that contains every true mass: [1.21, 2.02] kg"),
+            "{s}"
+        );
+        let paste = &s[s.find("# paste").unwrap()..];
+        assert!(paste.contains("mass_max_kg = 2.02"), "{paste}");
+        assert!(!paste.contains("mass_max_kg = 1.75"), "{paste}");
+
+        // None contains it: said, and the winner is what there is.
+        let r = report(vec![scored(0.87, 1.75, 32.4, false)]);
+        let s = summary(&r, 5, &[]);
+        assert!(
+            s.contains("no setting swept contains every true mass"),
+            "{s}"
+        );
+        assert!(s.contains("mass_max_kg = 1.75"), "{s}");
+
+        // A winner that contains every mass: no warning, its own snippet.
+        let r = report(vec![scored(1.21, 2.76, 10.2, true)]);
+        let s = summary(&r, 5, &[]);
+        assert!(!s.contains("warning"), "{s}");
+        assert!(s.contains("mass_max_kg = 2.76"), "{s}");
+    }
 }
