@@ -6,6 +6,17 @@
 //! acceleration in the world (here: the change of the plant's velocity over the sensor
 //! period) and `g = (0, 0, −9.81)` in the world's z-up frame; at rest on the ground it
 //! reads 9.81 m/s² upwards, −9.81 on FRD z. Noise is white, from the world's seed.
+//!
+//! Both read within the range a Pixhawk's IMU is set to (±16 g, ±2000 °/s: PX4's drivers and
+//! its SITL FIFO, ArduPilot's defaults). That is not cosmetic: the plant's touchdown is a
+//! plastic impact, so a 0.7 m/s landing is ≈ 19 g over one 4 ms sample, and PX4 SITL
+//! converts HIL_SENSOR's float to the FIFO's int16 without a clamp — measured: the sample
+//! wrapped to +61 m/s² on FRD z (a *downward* jolt), EKF2 took the vehicle to be falling at
+//! 1.2 m/s while it sat on the ground, AUTO.LAND raised thrust, the vehicle bounced 0.4 m and
+//! came down again at 1.17 m/s. A real gear spreads the impact over milliseconds, so the
+//! accelerometer delivers a velocity change beyond full scale over the following samples
+//! (at most full scale each) instead of dropping it: what the autopilot integrates is still
+//! the plant's velocity. The gyro saturates (only a tumble exceeds it).
 
 use nalgebra::{UnitQuaternion, Vector3};
 use osprey::frames;
@@ -18,6 +29,11 @@ use crate::plant::PlantState;
 pub const MAG_NED_GAUSS: [f64; 3] = [0.2138, 0.0093, 0.4296];
 /// Altitude of the world's origin above mean sea level, m (the barometer's reference).
 pub const ORIGIN_AMSL_M: f64 = 488.0;
+
+/// The accelerometer's full scale, m/s² (±16 g).
+pub const ACCEL_RANGE_M_S2: f64 = 16.0 * 9.80665;
+/// The gyro's full scale, rad/s (±2000 °/s).
+pub const GYRO_RANGE_RAD_S: f64 = 2000.0 * std::f64::consts::PI / 180.0;
 
 /// White-noise levels of the sensors.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -62,6 +78,8 @@ pub struct Sensors {
     rng: Rng,
     gravity_m_s2: f64,
     last_vel_w: Option<Vector3<f64>>,
+    /// Velocity change beyond the accelerometer's full scale not yet delivered, FRD, m/s.
+    accel_carry_m_s: Vector3<f64>,
 }
 
 impl Sensors {
@@ -71,6 +89,7 @@ impl Sensors {
             rng: Rng::new(seed ^ 0x0073_656e_736f_7273),
             gravity_m_s2,
             last_vel_w: None,
+            accel_carry_m_s: Vector3::zeros(),
         }
     }
 
@@ -85,8 +104,14 @@ impl Sensors {
         let g_w = Vector3::new(0.0, 0.0, -self.gravity_m_s2);
         let f_flu = state.att_bw.inverse() * (a_w - g_w);
         let n = self.noise;
-        let accel = frames::rate_frd_from_flu(f_flu) + self.white(n.accel_m_s2);
-        let gyro = frames::rate_frd_from_flu(state.rate_b_rad_s) + self.white(n.gyro_rad_s);
+        let mut accel = frames::rate_frd_from_flu(f_flu) + self.white(n.accel_m_s2);
+        if dt_s > 0.0 {
+            let wanted = accel + self.accel_carry_m_s / dt_s;
+            accel = wanted.map(|a| a.clamp(-ACCEL_RANGE_M_S2, ACCEL_RANGE_M_S2));
+            self.accel_carry_m_s = (wanted - accel) * dt_s;
+        }
+        let gyro = (frames::rate_frd_from_flu(state.rate_b_rad_s) + self.white(n.gyro_rad_s))
+            .map(|w| w.clamp(-GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S));
         let q_ned_frd = frames::ned_frd_quat_from_world_flu(&state.att_bw);
         let mag = q_ned_frd.inverse() * Vector3::from(MAG_NED_GAUSS) + self.white(n.mag_gauss);
         let alt = ORIGIN_AMSL_M + state.pos_w_m.z;
@@ -173,6 +198,37 @@ mod tests {
             (y.mag_frd_gauss.y - MAG_NED_GAUSS[0]).abs() < 1e-9,
             "{}",
             y.mag_frd_gauss
+        );
+    }
+
+    #[test]
+    fn a_touchdown_reads_at_most_16_g_and_keeps_its_velocity_change_and_a_tumble_saturates_the_gyro()
+     {
+        let mut s = quiet();
+        let mut st = PlantState::at_rest(Vector3::zeros());
+        st.vel_w_m_s.z = -0.7;
+        s.sample(&st, 0.004);
+        // The plastic impact: 0.7 m/s to rest in one 4 ms sample is ≈ 185 m/s² of specific
+        // force upwards. It reads full scale upwards (FRD −z), never past it (which PX4
+        // SITL's int16 FIFO would wrap to a downward reading)…
+        st.vel_w_m_s.z = 0.0;
+        let x = s.sample(&st, 0.004);
+        assert_eq!(x.accel_frd_m_s2.z, -ACCEL_RANGE_M_S2);
+        assert!((ACCEL_RANGE_M_S2 - 156.9064).abs() < 1e-3);
+        // …and the rest of the velocity change comes in the next sample, so that the
+        // integral of (f + g) over the impact is the 0.7 m/s the plant lost.
+        let y = s.sample(&st, 0.004);
+        let dv = ((-x.accel_frd_m_s2.z - 9.80665) + (-y.accel_frd_m_s2.z - 9.80665)) * 0.004;
+        assert!((dv - 0.7).abs() < 1e-9, "{dv}");
+        assert!(y.accel_frd_m_s2.z > -ACCEL_RANGE_M_S2 && y.accel_frd_m_s2.z < -9.9);
+        // Then 1 g again.
+        let z = s.sample(&st, 0.004);
+        assert!((z.accel_frd_m_s2.z + 9.80665).abs() < 1e-9);
+        st.rate_b_rad_s = Vector3::new(50.0, -50.0, 1.0);
+        let x = s.sample(&st, 0.004);
+        assert_eq!(
+            x.gyro_frd_rad_s,
+            Vector3::new(GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S, -1.0)
         );
     }
 }
