@@ -12,6 +12,7 @@
 //! | modes | DO_SET_MODE / SET_MODE custom mode, main<<16 \| sub<<24 | DO_SET_MODE / SET_MODE, mode number |
 //! | external mode | OFFBOARD (6); refused unless setpoints arrive at ≥ 2 Hz | GUIDED_NOGPS (20) |
 //! | loss of setpoints | after COM_OF_LOSS_T → AUTO.LAND | after GUID_TIMEOUT → level, LAND |
+//! | loss of the GCS heartbeat | — (PX4 only warns about a lost mission computer) | with FS_GCS_ENABLE ≠ 0: FS_GCS_TIMEOUT after the last HEARTBEAT from system MAV_GCS_SYSID (once one was seen) → "GCS Failsafe", LAND if armed, arming refused until it clears |
 //! | landing mode | holds the entry position (MPC_XY_P, MPC_XY_VEL_P_ACC, MPC_TILTMAX_LND) | holds it (PSC_POSXY_P, PSC_VELXY_P, 20° lean) |
 //! | thrust | normalised 0..1 | normalised only with GUID_OPTIONS bit 3, else climb rate |
 //! | parameters | bytewise integer encoding | C-cast encoding |
@@ -621,6 +622,11 @@ struct Emulator {
     intervals: HashMap<u32, (f64, f64)>,
     next_hb_s: f64,
     last_step_s: f64,
+    /// ArduPilot: the last HEARTBEAT from its GCS (system MAV_GCS_SYSID); `None` until one
+    /// came (ArduPilot's GCS failsafe is off until its GCS has been seen).
+    gcs_seen_s: Option<f64>,
+    /// ArduPilot's GCS failsafe is on.
+    gcs_failsafe: bool,
 }
 
 impl Emulator {
@@ -657,6 +663,8 @@ impl Emulator {
             intervals: HashMap::new(),
             next_hb_s: 0.0,
             last_step_s: 0.0,
+            gcs_seen_s: None,
+            gcs_failsafe: false,
         }
     }
 
@@ -798,6 +806,14 @@ impl Emulator {
     fn on_message(&mut self, from_sys: u8, from_comp: u8, msg: MavMessage) {
         let now = self.now_s;
         match msg {
+            // ArduPilot's GCS failsafe watches the heartbeat of one system, its GCS (any
+            // component of it: the companion's 191 included).
+            MavMessage::HEARTBEAT(_)
+                if self.cfg.personality == Personality::Ardupilot
+                    && self.gcs_sysid() == Some(from_sys) =>
+            {
+                self.gcs_seen_s = Some(now);
+            }
             MavMessage::SET_ATTITUDE_TARGET(d)
                 if self.for_us(d.target_system, d.target_component)
                     && self.companion_input_ok(from_sys, from_comp) =>
@@ -1058,6 +1074,10 @@ impl Emulator {
             );
             return MavResult::MAV_RESULT_DENIED;
         }
+        if self.gcs_failsafe {
+            self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "Arm: GCS failsafe on");
+            return MavResult::MAV_RESULT_DENIED;
+        }
         if self.mode() == self.external_mode()
             && self.cfg.personality == Personality::Px4
             && !self.stream_ok(now)
@@ -1108,6 +1128,61 @@ impl Emulator {
         }
     }
 
+    /// ArduPilot's MAV_GCS_SYSID (SYSID_MYGCS before 4.7).
+    fn gcs_sysid(&self) -> Option<u8> {
+        let o = lock(&self.shared.obs);
+        o.params
+            .get("MAV_GCS_SYSID")
+            .or_else(|| o.params.get("SYSID_MYGCS"))
+            .map(|v| v.clamp(0.0, 255.0) as u8)
+    }
+
+    /// ArduPilot's `failsafe_gcs_check`: once its GCS has been seen, FS_GCS_TIMEOUT without
+    /// that GCS's heartbeat turns the failsafe on ("GCS Failsafe"; airborne, every action
+    /// without GPS ends in LAND; on the ground nothing moves but arming is refused), and its
+    /// next heartbeat clears it.
+    fn check_gcs_failsafe(&mut self, now: f64) {
+        if self.cfg.personality != Personality::Ardupilot {
+            return;
+        }
+        let (enable, timeout) = {
+            let o = lock(&self.shared.obs);
+            (
+                o.params.get("FS_GCS_ENABLE").unwrap_or(0.0),
+                o.params.get("FS_GCS_TIMEOUT").unwrap_or(5.0),
+            )
+        };
+        let Some(seen) = self.gcs_seen_s else {
+            return;
+        };
+        if enable == 0.0 {
+            return;
+        }
+        let lost = now - seen > timeout;
+        if lost && !self.gcs_failsafe {
+            self.gcs_failsafe = true;
+            let land = self.land_mode();
+            let airborne = self.armed() && !self.vehicle.landed();
+            let what = if airborne {
+                "GCS Failsafe - Landing"
+            } else {
+                "GCS Failsafe"
+            };
+            self.statustext(MavSeverity::MAV_SEVERITY_WARNING, what);
+            if airborne && self.mode() != land {
+                lock(&self.shared.obs).failsafes.push(Failsafe {
+                    t_s: now,
+                    reason: what.to_string(),
+                    new_mode: land,
+                });
+                self.set_mode(land);
+            }
+        } else if !lost && self.gcs_failsafe {
+            self.gcs_failsafe = false;
+            self.statustext(MavSeverity::MAV_SEVERITY_WARNING, "GCS Failsafe Cleared");
+        }
+    }
+
     fn tick(&mut self, now: f64) {
         while self
             .pending_targets
@@ -1143,6 +1218,8 @@ impl Emulator {
                 self.set_mode(land);
             }
         }
+
+        self.check_gcs_failsafe(now);
 
         let dt = now - self.last_step_s;
         if dt > 0.0 && dt >= self.min_step_s {

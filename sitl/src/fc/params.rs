@@ -27,7 +27,8 @@ impl Params {
     /// The parameters the emulator knows, with the firmware defaults.
     pub fn defaults(personality: Personality) -> Self {
         use MavParamType::{
-            MAV_PARAM_TYPE_INT8 as I8, MAV_PARAM_TYPE_INT32 as I32, MAV_PARAM_TYPE_REAL32 as F,
+            MAV_PARAM_TYPE_INT8 as I8, MAV_PARAM_TYPE_INT16 as I16, MAV_PARAM_TYPE_INT32 as I32,
+            MAV_PARAM_TYPE_REAL32 as F,
         };
         let p = |name: &str, value: f64, ty| Param {
             name: name.into(),
@@ -50,6 +51,11 @@ impl Params {
             Personality::Ardupilot => vec![
                 p("GUID_OPTIONS", 0.0, I32),
                 p("GUID_TIMEOUT", 3.0, F),
+                // ArduPilot's defaults: off, 5 s, GCS system 255 (the vehicle file,
+                // `hw/ardupilot.parm`, turns it on for the companion).
+                p("FS_GCS_ENABLE", 0.0, I8),
+                p("FS_GCS_TIMEOUT", 5.0, F),
+                p("MAV_GCS_SYSID", 255.0, I16),
                 p("VISO_TYPE", 1.0, I8),
                 p("EK3_SRC1_POSXY", 6.0, I8),
                 p("EK3_SRC1_POSZ", 6.0, I8),

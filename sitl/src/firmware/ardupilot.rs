@@ -68,6 +68,17 @@ fn vehicle_file() -> String {
         .collect()
 }
 
+/// A parameter's value in the vehicle's ArduPilot file (`NAME value` lines), e.g. for the
+/// emulated ArduPilot to be configured as the vehicle is.
+pub fn vehicle_file_param(name: &str) -> Option<f64> {
+    vehicle_file().lines().find_map(|l| {
+        let mut w = l.split_whitespace();
+        (w.next() == Some(name))
+            .then(|| w.next().and_then(|v| v.parse().ok()))
+            .flatten()
+    })
+}
+
 #[derive(Debug, Clone)]
 pub struct ArdupilotOptions {
     /// `build/sitl/bin/arducopter` inside an ArduPilot source tree.

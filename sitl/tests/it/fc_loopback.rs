@@ -626,3 +626,94 @@ fn px4_fuses_vision_odometry_and_ignores_mocap_typed_odometry() {
     });
     assert_eq!(fc.vision_not_fused(), 5);
 }
+
+/// One HEARTBEAT from system `sysid` (a GCS), from its own socket.
+fn gcs_heartbeat(fc: &FlightController, sysid: u8) {
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut out = Vec::new();
+    let h = mavlink::MavHeader {
+        system_id: sysid.into(),
+        component_id: 190,
+        sequence: 0,
+    };
+    let hb = MavMessage::HEARTBEAT(mavlink::dialects::ardupilotmega::HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_GCS,
+        ..mavlink::dialects::ardupilotmega::HEARTBEAT_DATA::DEFAULT
+    });
+    mavlink::write_v2_msg(&mut out, h, &hb).unwrap();
+    sock.send_to(&out, fc.local_addr()).unwrap();
+}
+
+/// ArduPilot's GCS failsafe as real ArduPilot SITL showed it with `hw/ardupilot.parm`
+/// (FS_GCS_ENABLE 5): off until the GCS (MAV_GCS_SYSID) has been seen, then FS_GCS_TIMEOUT
+/// without its heartbeat lands an armed vehicle; arming is refused while it is on ("Arm: GCS
+/// failsafe on"); the GCS's next heartbeat clears it. Other systems' heartbeats (the
+/// companion's, system 1) do not count.
+#[test]
+fn ardupilot_gcs_failsafe_lands_when_its_gcs_heartbeat_stops_and_refuses_arming_until_it_returns() {
+    osprey_sitl::host::unless_host_paused("ardupilot_gcs_failsafe", 3, || {
+        // Disabled (ArduPilot's default): a GCS seen and gone does nothing.
+        let fc = spawn_fc(
+            fc_cfg(Personality::Ardupilot)
+                .with_param("MAV_GCS_SYSID", 7.0)
+                .with_param("FS_GCS_TIMEOUT", 0.3),
+        );
+        gcs_heartbeat(&fc, 7);
+        std::thread::sleep(Duration::from_millis(600));
+        assert!(
+            !fc.statustexts_sent()
+                .iter()
+                .any(|t| t.contains("GCS Failsafe")),
+            "{:?}",
+            fc.statustexts_sent()
+        );
+
+        let fc = spawn_fc(
+            fc_cfg(Personality::Ardupilot)
+                .with_param("GUID_OPTIONS", 8.0)
+                .with_param("GUID_TIMEOUT", 30.0)
+                .with_param("FS_GCS_ENABLE", 5.0)
+                .with_param("FS_GCS_TIMEOUT", 1.5)
+                .with_param("MAV_GCS_SYSID", 7.0),
+        );
+        gcs_heartbeat(&fc, 7);
+        let seen = Instant::now();
+        let link = link_to(&fc, AutopilotProfile::Ardupilot);
+        link.wait_for_autopilot(T).unwrap();
+        std::thread::scope(|s| {
+            let streamer = s.spawn(|| {
+                stream_until(&link, 0, |n| {
+                    !fc.failsafes().is_empty() || n > 250 // 5 s at 50 Hz
+                })
+            });
+            std::thread::sleep(Duration::from_millis(200));
+            link.engage().unwrap();
+            link.arm().unwrap();
+            streamer.join().unwrap();
+        });
+        let f = fc.failsafes();
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert_eq!(f[0].reason, "GCS Failsafe - Landing");
+        assert_eq!(fc.custom_mode(), 9, "LAND");
+        let after = seen.elapsed().as_secs_f64();
+        assert!(after >= 1.5, "{after} s after the GCS's heartbeat");
+        // On the ground (disarmed), arming is refused while the failsafe is on…
+        link.disarm().unwrap();
+        assert!(link.arm().is_err());
+        assert!(!fc.armed());
+        assert!(
+            fc.statustexts_sent()
+                .iter()
+                .any(|t| t == "Arm: GCS failsafe on"),
+            "{:?}",
+            fc.statustexts_sent()
+        );
+        // …and the GCS's next heartbeat clears it.
+        gcs_heartbeat(&fc, 7);
+        wait_until("GCS Failsafe Cleared", || {
+            fc.statustexts_sent()
+                .iter()
+                .any(|t| t == "GCS Failsafe Cleared")
+        });
+    });
+}

@@ -293,6 +293,12 @@ fn silent_companion_failsafe(personality: Personality, timeout_s: f64) {
     let scenario = Scenario::from_toml_str("world-hover", SCENARIO).unwrap();
     let mut cfg = WorldConfig::new(scenario);
     cfg.personality = personality;
+    // This stub companion's link heartbeats on the wall clock, once in the 4 s of lockstep
+    // flight, which ArduPilot's GCS failsafe (on, as `hw/ardupilot.parm` sets it) would take
+    // for a lost companion at 5 s, before GUID_TIMEOUT: off here, tested in `fc_loopback`.
+    if personality == Personality::Ardupilot {
+        cfg.fc_params.push(("FS_GCS_ENABLE".into(), 0.0));
+    }
     let (mut world, companion) = world_and_companion(cfg);
     // Given a companion that flies to 1 m and goes silent after frame 480 (4 s)...
     let last = 480;
