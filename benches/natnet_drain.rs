@@ -1,6 +1,7 @@
 //! Draining the NatNet sockets to the newest frame (`NatNetClient::drain`, the flight loop's
 //! read): 100 one-body frames queued on the client's socket over loopback, then one drain
-//! reads every datagram, keeps the newest and decodes it. Target ≤ 2 µs per datagram.
+//! reads every datagram (batches of up to 16 per `recvmmsg`), keeps the newest and decodes
+//! it. Target ≤ 2 µs per datagram.
 //!
 //! * `100_new_frames`: 100 successive frames (99 superseded, one decoded);
 //! * `100_duplicates`: the same 50 frames twice, as a multicast client of Motive sees them

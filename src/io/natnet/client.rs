@@ -18,8 +18,9 @@
 //!
 //! # Never behind the stream
 //! The flight loop asks for [`NatNetClient::poll_newest`]: every datagram queued on both
-//! sockets is read without blocking (one `poll(2)` for the wait, no timeout per datagram),
-//! and only the newest frame is decoded and handed over. Older frames in the queue are
+//! sockets is read without blocking (one `poll(2)` for the wait, no timeout per datagram;
+//! up to [`MAX_BATCH`] datagrams per `recvmmsg(2)`, each with its own arrival stamp, and
+//! the clocks read once per batch), and only the newest frame is decoded and handed over. Older frames in the queue are
 //! *superseded* (counted; the work for each is its read, a header check and a buffer swap),
 //! duplicates and frames older than one already seen are dropped the same way. A burst after
 //! a stall therefore costs one decode, and the loop acts on the newest pose whatever its
@@ -55,7 +56,7 @@ use super::model_def::ModelDefinitions;
 use super::pose::{FrameTiming, LatencyCheck, MocapSample, body_by_name, check_latency};
 use super::seen::SeenFrames;
 use super::server_info::ServerInfo;
-use super::socket::{ArrivalSource, Datagram, StampedSocket, wait_readable};
+use super::socket::{ArrivalSource, Datagram, MAX_BATCH, StampedSocket, wait_readable};
 use super::version::{Layout, NatNetVersion};
 
 /// Largest UDP payload over IPv4.
@@ -215,8 +216,12 @@ pub struct NatNetClient {
     last_modeldef_request: Option<Instant>,
     last_drain: DrainStats,
     buf: Vec<u8>,
-    /// The drain's newest frame so far (swapped with `buf`, never copied).
+    /// The drain's newest frame so far (swapped with `buf` or a batch slot, never copied).
     best: Vec<u8>,
+    /// A drain's batched reads: datagram `i` of a batch lands in `batch[i]`, its facts in
+    /// `batch_got[i]`. (Zeroed allocations: pages are touched only as datagrams fill them.)
+    batch: Vec<Vec<u8>>,
+    batch_got: Vec<Datagram>,
     out: Vec<u8>,
 }
 
@@ -283,6 +288,8 @@ impl NatNetClient {
             last_drain: DrainStats::default(),
             buf: vec![0u8; MAX_DATAGRAM],
             best: vec![0u8; MAX_DATAGRAM],
+            batch: (0..MAX_BATCH).map(|_| vec![0u8; MAX_DATAGRAM]).collect(),
+            batch_got: Vec::with_capacity(MAX_BATCH),
             out: Vec::with_capacity(512),
             opts,
         };
@@ -387,10 +394,18 @@ impl NatNetClient {
             .map_err(io_err("receive on command socket"))
     }
 
-    /// Account for the datagram in `self.buf[..dg.len]`: command replies are decoded and
+    /// Account for the datagram in `self.buf[..dg.len]` (see [`Self::sort_in`]).
+    fn sort(&mut self, dg: &Datagram) -> Sorted {
+        let buf = std::mem::take(&mut self.buf);
+        let sorted = self.sort_in(dg, &buf);
+        self.buf = buf;
+        sorted
+    }
+
+    /// Account for the datagram in `buf[..dg.len]`: command replies are decoded and
     /// stored, frames are sorted by their number (read from the first payload bytes, without
     /// decoding the frame).
-    fn sort(&mut self, dg: &Datagram) -> Sorted {
+    fn sort_in(&mut self, dg: &Datagram, buf: &[u8]) -> Sorted {
         if !self.is_server(dg.src) {
             self.counters.foreign_source += 1;
             return Sorted::Other;
@@ -398,8 +413,7 @@ impl NatNetClient {
         if dg.stamp_implausible {
             self.counters.arrival_implausible += 1;
         }
-        let buf = std::mem::take(&mut self.buf);
-        let sorted = match message::split(buf.get(..dg.len).unwrap_or(&[])) {
+        match message::split(buf.get(..dg.len).unwrap_or(&[])) {
             Ok((MessageId::FrameOfData, payload)) => match payload.first_chunk::<4>() {
                 Some(b) => self.sort_frame(i32::from_le_bytes(*b)),
                 None => {
@@ -418,9 +432,7 @@ impl NatNetClient {
                 self.counters.count_error(&e);
                 Sorted::Other
             }
-        };
-        self.buf = buf;
-        sorted
+        }
     }
 
     fn sort_frame(&mut self, n: i32) -> Sorted {
@@ -474,27 +486,61 @@ impl NatNetClient {
             ..DrainStats::default()
         };
         let mut best: Option<Candidate> = None;
-        while let Some(dg) = self.read_one()? {
-            st.datagrams += 1;
-            st.max_queue_delay_s = st.max_queue_delay_s.max(dg.queue_delay_s);
-            match self.sort(&dg) {
-                Sorted::NewFrame => {
-                    st.new_frames += 1;
-                    if best.is_some() {
-                        st.superseded += 1;
-                        self.counters.frames_superseded += 1;
-                    }
-                    std::mem::swap(&mut self.buf, &mut self.best);
-                    best = Some(Candidate {
-                        len: dg.len,
-                        dg,
-                        rx: self.clock.now(),
-                        rx_wall: Instant::now(),
-                    });
+        // Each socket until it runs dry, a batch per system call (a batch that comes back
+        // short means the queue is empty: no further call to learn it). Frames are sorted
+        // by their number, so which socket is read first does not matter.
+        for data in [true, false] {
+            loop {
+                let sock = match (data, self.data.as_mut()) {
+                    (true, Some(d)) => d,
+                    (true, None) => break,
+                    (false, _) => &mut self.cmd,
+                };
+                let n = sock
+                    .try_recv_batch(&mut self.batch, &mut self.batch_got)
+                    .map_err(io_err(if data {
+                        "receive on data socket"
+                    } else {
+                        "receive on command socket"
+                    }))?;
+                if n == 0 {
+                    break;
                 }
-                Sorted::Duplicate => st.duplicates += 1,
-                Sorted::OutOfOrder => st.out_of_order += 1,
-                Sorted::Other => {}
+                // The batch's read time, on both clocks, taken once after the read (as the
+                // socket took its wall-clock reading for the queue delays).
+                let (rx, rx_wall) = (self.clock.now(), Instant::now());
+                for i in 0..n {
+                    let Some(&dg) = self.batch_got.get(i) else {
+                        break;
+                    };
+                    st.datagrams += 1;
+                    st.max_queue_delay_s = st.max_queue_delay_s.max(dg.queue_delay_s);
+                    let slot = std::mem::take(&mut self.batch[i]);
+                    let sorted = self.sort_in(&dg, &slot);
+                    self.batch[i] = slot;
+                    match sorted {
+                        Sorted::NewFrame => {
+                            st.new_frames += 1;
+                            if best.is_some() {
+                                st.superseded += 1;
+                                self.counters.frames_superseded += 1;
+                            }
+                            std::mem::swap(&mut self.batch[i], &mut self.best);
+                            best = Some(Candidate {
+                                len: dg.len,
+                                dg,
+                                rx,
+                                rx_wall,
+                            });
+                        }
+                        Sorted::Duplicate => st.duplicates += 1,
+                        Sorted::OutOfOrder => st.out_of_order += 1,
+                        Sorted::Other => {}
+                    }
+                }
+                if n < self.batch.len().min(MAX_BATCH) {
+                    break;
+                }
             }
         }
         self.last_drain = st;
