@@ -9,7 +9,9 @@
 //!   that axis) gives an angular acceleration, scaled by the vehicle's inertia into a torque.
 //!   PX4's gains are in normalised actuator units, which depend on the airframe; ours are in
 //!   rad/s² per rad/s so that one set suits any vehicle whose inertia is given
-//!   (`inertia_kg_m2`: the autopilot's tuning, not the plant's truth).
+//!   (`inertia_kg_m2`: the autopilot's tuning, not the plant's truth). [`px4_params`] maps
+//!   PX4's parameters into them through PX4's control allocation for the vehicle's rotors;
+//!   [`InnerConfig::for_vehicle`] flies PX4 main's defaults, as the firmware does.
 //! * **Adaptive**: the paper's attitude law (`osprey::control::attitude::AttitudeLaw`, eqs.
 //!   21–22, 24–26, 28–29, 31) outputs body torques directly — the "torque path" that the
 //!   Pixhawk cannot offer but an emulated autopilot can (DESIGN.md, "Pixhawk path").
@@ -27,6 +29,7 @@
 
 pub mod attitude_p;
 pub mod mixer;
+pub mod px4_params;
 
 use nalgebra::{UnitQuaternion, Vector3};
 use osprey::control::ControlError;
@@ -76,8 +79,11 @@ pub struct InnerConfig {
     /// Integrator limit as a fraction of the axis's torque authority (PX4 MC_RR_INT_LIM,
     /// MC_PR_INT_LIM, MC_YR_INT_LIM: 0.3 of the normalised torque).
     pub rate_i_limit_frac: [f64; 3],
-    /// Low-pass cutoff of the D term, Hz (PX4 IMU_DGYRO_CUTOFF: 30 Hz).
+    /// Low-pass cutoff of the D term, Hz (PX4 IMU_DGYRO_CUTOFF: 20 Hz in PX4 main).
     pub d_cutoff_hz: f64,
+    /// PX4's integrator factor: a rate error `e` is integrated times `1 − (e / this)²`
+    /// (`RateControl::updateIntegral`: 400 °/s), rad/s; `None`: all of it.
+    pub i_factor_rate_rad_s: Option<f64>,
     /// The inertia the rate loop is tuned for, kg·m² (body x, y, z).
     pub inertia_kg_m2: [f64; 3],
     /// Collective thrust at normalised thrust 1, N, and the curve k (see `ThrustModel`).
@@ -90,13 +96,12 @@ pub struct InnerConfig {
 }
 
 impl Default for InnerConfig {
-    /// A tune for the paper's vehicle, as a user would leave PX4 after tuning it: rate P 40
+    /// Osprey's own tune for the paper's vehicle (the emulator's inner loop until PX4 SITL
+    /// was flown, kept for the trainer whose policies learned against it): rate P 40
     /// (crossover ≈ 25 rad/s, ≈ 45° phase margin with the 40 ms motors and the 400 Hz loop),
-    /// rate I 20, attitude P 8 in roll/pitch (PX4's default 6.5 left a 0.4 kg payload at the
-    /// end effector — 3× the pitch inertia the tune assumes — with an underdamped cascade
-    /// that the 3 rad/s position loop drove into oscillation; with these gains every scenario
-    /// flies, see `fast::tests`), PX4's yaw gains and rate limits. Inertia and thrust model
-    /// are the paper's frame: set them for another vehicle ([`InnerConfig::for_vehicle`]).
+    /// rate I 20, attitude P 8 in roll/pitch, PX4's yaw gains and rate limits. Inertia and
+    /// thrust model are the paper's frame. What the firmware flies is
+    /// [`InnerConfig::for_vehicle`]: PX4's default parameters on the vehicle's rotors.
     fn default() -> Self {
         Self {
             path: AttitudePath::Px4,
@@ -112,6 +117,7 @@ impl Default for InnerConfig {
             rate_d: [0.0; 3],
             rate_i_limit_frac: [0.3, 0.3, 0.3],
             d_cutoff_hz: 30.0,
+            i_factor_rate_rad_s: None,
             inertia_kg_m2: [5e-3, 5e-3, 9e-3],
             thrust_full_scale_n: 4.0 * 1.42e-5 * 800.0 * 800.0,
             thrust_curve: 0.0,
@@ -122,9 +128,23 @@ impl Default for InnerConfig {
 }
 
 impl InnerConfig {
-    /// Tuned for a vehicle: its rotational inertia (kg·m², as the autopilot's tune would be)
-    /// and its full-scale thrust `4 k_F w_max²` (the thrust model the mixer realises).
+    /// PX4 as the firmware flies a vehicle out of the box: PX4 main's default attitude and
+    /// rate parameters ([`px4_params::Px4RateParams::default`]) through PX4's control
+    /// allocation on `rotors`, expressed for the vehicle's rotational inertia (kg·m²) and
+    /// its full-scale thrust `4 k_F w_max²` (the thrust model the mixer realises).
+    ///
+    /// Flown against PX4 SITL on the same plant (a 0.5 kg pick at full reach, `osprey tune`'s
+    /// hover-reach case), this loop's pitch follows the firmware's within ≈ 2° through the
+    /// ±22° swing that follows the pick (sitl/firmware/README.md); the tune of
+    /// [`InnerConfig::default`] recovered in a second and hid it.
     pub fn for_vehicle(rotors: &RotorParams, inertia_kg_m2: [f64; 3]) -> Self {
+        Self::osprey_tune_for_vehicle(rotors, inertia_kg_m2)
+            .with_px4_params(&px4_params::Px4RateParams::default(), rotors)
+    }
+
+    /// Osprey's own tune ([`InnerConfig::default`]) on a vehicle: its inertia and full-scale
+    /// thrust. The trainer's inner loop (`train::env`): its policies were trained with it.
+    pub fn osprey_tune_for_vehicle(rotors: &RotorParams, inertia_kg_m2: [f64; 3]) -> Self {
         Self {
             inertia_kg_m2,
             thrust_full_scale_n: 4.0 * rotors.k_f * rotors.speed_max_rad_s.powi(2),
@@ -417,8 +437,15 @@ impl InnerLoop {
             let deeper = limited[j] && e[j] * out[j] > 0.0 && req.abs() > 0.0;
             if !deeper {
                 let lim = self.i_limit[j];
-                self.integ[j] =
-                    (self.integ[j] + self.cfg.rate_i_per_s2[j] * e[j] * dt_s).clamp(-lim, lim);
+                // PX4 (`RateControl::updateIntegral`) integrates less of a large error: by
+                // 1 − (e / 400 °/s)², so a flip's rate error does not wind the integrator up.
+                let i_factor = self.cfg.i_factor_rate_rad_s.map_or(1.0, |r| {
+                    let f = e[j] / r;
+                    (1.0 - f * f).max(0.0)
+                });
+                self.integ[j] = (self.integ[j]
+                    + i_factor * self.cfg.rate_i_per_s2[j] * e[j] * dt_s)
+                    .clamp(-lim, lim);
             }
         }
         out

@@ -482,8 +482,12 @@ impl HoverSim {
         let plant =
             Plant::with_state(params.clone(), env, state).map_err(|e| setup(e.to_string()))?;
         let eta0 = plant.state().eta_rad;
-        let inner_cfg =
-            InnerConfig::for_vehicle(&params.rotors, locked_arm_inertia(plant.model(), &eta0));
+        // Osprey's tune, not PX4's defaults: the shipped policies were trained with it
+        // (retraining against `InnerConfig::for_vehicle` is a change of the training setup).
+        let inner_cfg = InnerConfig::osprey_tune_for_vehicle(
+            &params.rotors,
+            locked_arm_inertia(plant.model(), &eta0),
+        );
         let inner = InnerLoop::new(inner_cfg, &params.rotors).map_err(|e| setup(e.to_string()))?;
         let servos = ArmServos::new(
             [eta0.x, eta0.y],

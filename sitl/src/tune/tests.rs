@@ -110,11 +110,13 @@ fn given_a_half_kilo_payload_when_flown_then_the_paper_bounds_pin_and_wider_ones
     // Carried from 8.6 s to 17 s of 24 (after a 5 s take-off): about 40 % of the window.
     assert!(paper.pinned_frac > 0.2, "{paper:?}");
     assert_eq!(wide.pinned_frac, 0.0, "{wide:?}");
+    // The cost ranks the bounds that contain the mass first. Not by tracking alone: on PX4's
+    // default inner loop (the emulator's since it was flown against PX4 SITL) the pick at
+    // full reach swings the vehicle, and an m̂ pinned just under the true mass clamps the
+    // overshoot of the estimate — paper 19.0 cm RMS after the pick and drop, wide 20.7 cm
+    // (2026-12-22); ArduPilot SITL showed the same (sitl/firmware/README.md). The pinned
+    // fraction is what makes the paper's bounds the worse setting.
     assert!(wide.cost < paper.cost, "{wide:?} vs {paper:?}");
-    assert!(
-        wide.pos_rms_pickdrop_m.unwrap() < paper.pos_rms_pickdrop_m.unwrap(),
-        "{wide:?} vs {paper:?}"
-    );
 }
 
 #[test]

@@ -6,6 +6,7 @@ mod firmware_ardupilot;
 mod firmware_failsafes;
 mod firmware_px4;
 mod guards_fast;
+mod inner_fidelity;
 mod motive_loopback;
 mod motive_plant;
 mod plant_conservation;
