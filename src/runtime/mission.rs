@@ -423,6 +423,9 @@ pub struct Mission {
     engage_asked: bool,
     land_asked: bool,
     disarm_asked: bool,
+    /// When the last disarm was asked, and how many times in all.
+    disarm_asked_at: Option<Stamp>,
+    disarm_asks: u32,
     landed_since: Option<Stamp>,
     engage_from: Option<Stamp>,
     engage_asked_at: Option<Stamp>,
@@ -474,6 +477,13 @@ pub const ENGAGE_TIMEOUT_S: f64 = 5.0;
 const DOWN_M: f64 = 0.08;
 /// …for this long before disarming.
 const DOWN_FOR_S: f64 = 1.0;
+/// A disarm the autopilot refused (both firmwares refuse one until their land detector says
+/// landed: PX4 SITL refused the first ask 1 s after the touchdown and would take one from
+/// ≈ 1.4 s) is asked again this often, s…
+pub const DISARM_RETRY_S: f64 = 1.0;
+/// …at most this many times in all (the autopilot's own auto-disarm covers the rest: PX4
+/// `COM_DISARM_LAND`, ArduPilot's LAND).
+pub const DISARM_ASKS_MAX: u32 = 5;
 
 impl Mission {
     pub fn new(file: MissionFile, cfg: &Config, goals: Option<Box<dyn ArmGoalSource>>) -> Self {
@@ -496,6 +506,8 @@ impl Mission {
             engage_asked: false,
             land_asked: false,
             disarm_asked: false,
+            disarm_asked_at: None,
+            disarm_asks: 0,
             landed_since: None,
             engage_from: None,
             engage_asked_at: None,
@@ -518,6 +530,23 @@ impl Mission {
     }
 
     /// The mission's time since the take-off started, s.
+    /// A disarm may be asked: never asked yet, or the last ask was refused (still armed
+    /// [`DISARM_RETRY_S`] later) and fewer than [`DISARM_ASKS_MAX`] were made.
+    fn may_ask_disarm(&self, now: Stamp, armed: bool) -> bool {
+        match self.disarm_asked_at {
+            None => true,
+            Some(at) => {
+                armed && self.disarm_asks < DISARM_ASKS_MAX && now.secs_since(at) >= DISARM_RETRY_S
+            }
+        }
+    }
+
+    fn ask_disarm(&mut self, now: Stamp) {
+        self.disarm_asked = true;
+        self.disarm_asked_at = Some(now);
+        self.disarm_asks += 1;
+    }
+
     pub fn elapsed_s(&self, now: Stamp) -> Option<f64> {
         self.t0.map(|t0| now.secs_since(t0))
     }
@@ -673,33 +702,36 @@ impl Mission {
             if !self.land_asked {
                 self.land_asked = true;
                 action = MissionAction::Land;
-            } else if let (None, true, Some((seen, z)), false) = (
+            } else if let (None, true, Some((seen, z)), true) = (
                 fresh,
                 ctx.companion_descent,
                 self.descent_seen,
-                self.disarm_asked,
+                self.may_ask_disarm(now, ctx.armed),
             ) {
                 // Flying the descent blind: no height to see the ground by. Down by now at
                 // the descent rate, with a margin: disarm.
                 let due = (z - self.start.z).max(0.0) / self.descent_m_s + BLIND_TOUCHDOWN_MARGIN_S;
                 if now.secs_since(seen) >= due {
-                    self.disarm_asked = true;
+                    let first = !self.disarm_asked;
+                    self.ask_disarm(now);
                     action = MissionAction::Disarm;
-                    events.push((
-                        Level::Warning,
-                        format!(
-                            "blind descent: {:.2} m at {:.2} m/s was down {BLIND_TOUCHDOWN_MARGIN_S} s \
-                             ago: disarming",
-                            z - self.start.z,
-                            self.descent_m_s
-                        ),
-                    ));
+                    if first {
+                        events.push((
+                            Level::Warning,
+                            format!(
+                                "blind descent: {:.2} m at {:.2} m/s was down {BLIND_TOUCHDOWN_MARGIN_S} s \
+                                 ago: disarming",
+                                z - self.start.z,
+                                self.descent_m_s
+                            ),
+                        ));
+                    }
                 }
             } else if let Some(p) = fresh.or(ctx.pos_w_m.filter(|_| !ctx.companion_descent)) {
                 if p.z - self.start.z < DOWN_M {
                     let since = *self.landed_since.get_or_insert(now);
-                    if now.secs_since(since) >= DOWN_FOR_S && !self.disarm_asked {
-                        self.disarm_asked = true;
+                    if now.secs_since(since) >= DOWN_FOR_S && self.may_ask_disarm(now, ctx.armed) {
+                        self.ask_disarm(now);
                         action = MissionAction::Disarm;
                     }
                 } else {
@@ -915,6 +947,36 @@ task = "stow"
         assert_eq!(m.step(at(13.1), &down).action, MissionAction::Disarm);
         down.armed = false;
         assert_eq!(m.step(at(13.2), &down).phase, Phase::Done);
+    }
+
+    #[test]
+    fn given_a_refused_disarm_then_it_is_asked_again_each_second_at_most_five_times() {
+        let f = MissionFile::parse(FILE, "t.toml").unwrap();
+        let mut m = Mission::new(f, &Config::default(), None);
+        m.step(at(0.0), &ctx(0.0));
+        m.step(at(0.6), &ctx(0.0));
+        let mut c = ctx(0.0);
+        c.engaged = true;
+        c.armed = true;
+        m.step(at(1.0), &c);
+        assert_eq!(m.step(at(11.1), &c).action, MissionAction::Land);
+        let mut down = ctx(0.02);
+        down.armed = true;
+        m.step(at(12.0), &down);
+        // Asked at 13.1 s; still armed (refused): again from 14.1 s, every second, five in all.
+        let asks: Vec<f64> = (0..200)
+            .map(|i| 13.0 + 0.05 * f64::from(i))
+            .filter(|&t| m.step(at(t), &down).action == MissionAction::Disarm)
+            .collect();
+        assert_eq!(asks.len(), DISARM_ASKS_MAX as usize, "{asks:?}");
+        for w in asks.windows(2) {
+            assert!((w[1] - w[0] - DISARM_RETRY_S).abs() < 0.051, "{asks:?}");
+        }
+        // Once the autopilot disarms, done, and nothing more is asked.
+        down.armed = false;
+        let out = m.step(at(30.0), &down);
+        assert_eq!(out.phase, Phase::Done);
+        assert_eq!(out.action, MissionAction::None);
     }
 
     #[test]

@@ -627,6 +627,11 @@ struct Emulator {
     gcs_seen_s: Option<f64>,
     /// ArduPilot's GCS failsafe is on.
     gcs_failsafe: bool,
+    /// PX4: since when the land detector has said "landed" in the landing mode (the
+    /// auto-disarm waits `COM_DISARM_LAND` after it).
+    landed_since_s: Option<f64>,
+    /// PX4's `_have_taken_off_since_arming`: its land detector said flying since the arm.
+    flown_since_arm: bool,
 }
 
 impl Emulator {
@@ -665,6 +670,8 @@ impl Emulator {
             last_step_s: 0.0,
             gcs_seen_s: None,
             gcs_failsafe: false,
+            landed_since_s: None,
+            flown_since_arm: false,
         }
     }
 
@@ -1001,8 +1008,7 @@ impl Emulator {
                 if p[0] >= 0.5 {
                     self.request_arm(now)
                 } else {
-                    self.set_armed(false);
-                    MavResult::MAV_RESULT_ACCEPTED
+                    self.request_disarm(p[1])
                 }
             }
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
@@ -1020,6 +1026,29 @@ impl Emulator {
             }
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         }
+    }
+
+    /// A disarm command. Both firmwares refuse one while their land detector says the
+    /// vehicle is flying, unless forced (param 2 = 21196): PX4 `Commander::disarm` ("Disarming
+    /// denied: not landed", TEMPORARILY_REJECTED, measured), ArduPilot
+    /// `AP_Arming_Copter::disarm` (no text, FAILED, measured).
+    fn request_disarm(&mut self, param2: f32) -> MavResult {
+        const FORCE: f32 = 21196.0;
+        let forced = (param2 - FORCE).abs() < 0.5;
+        if self.armed() && !forced && self.vehicle.flying() {
+            return match self.cfg.personality {
+                Personality::Px4 => {
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Disarming denied: not landed",
+                    );
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                }
+                Personality::Ardupilot => MavResult::MAV_RESULT_FAILED,
+            };
+        }
+        self.set_armed(false);
+        MavResult::MAV_RESULT_ACCEPTED
     }
 
     fn request_mode(&mut self, custom: u32, now: f64) -> MavResult {
@@ -1228,14 +1257,50 @@ impl Emulator {
             self.vehicle.step(&cmd, dt);
         }
 
-        // PX4's land detector / ArduPilot's land complete: on the ground in the landing
-        // mode, the autopilot disarms.
-        if self.armed() && self.mode() == self.land_mode() && self.vehicle.landed() {
-            self.statustext(
-                MavSeverity::MAV_SEVERITY_INFO,
-                "Landing detected, disarming",
-            );
-            self.set_armed(false);
+        // PX4's land detector / ArduPilot's land complete. ArduPilot disarms at once on the
+        // ground in LAND (mode_land.cpp). PX4 disarms `COM_DISARM_LAND` (2 s; ≤ 0: never)
+        // after its detector said landed, in any mode, once it has taken off since arming
+        // (`Commander`, `_auto_disarm_landed`; measured in PX4 SITL: landed 1.4 s after the
+        // touchdown, disarmed 2.0 s later).
+        if self.armed() && self.vehicle.flying() {
+            self.flown_since_arm = true;
+        }
+        if !self.armed() {
+            self.flown_since_arm = false;
+        }
+        match self.cfg.personality {
+            Personality::Ardupilot => {
+                if self.armed() && self.mode() == self.land_mode() && self.vehicle.landed() {
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        "Landing detected, disarming",
+                    );
+                    self.set_armed(false);
+                }
+            }
+            Personality::Px4 => {
+                if !(self.armed() && self.flown_since_arm && self.vehicle.landed()) {
+                    self.landed_since_s = None;
+                } else {
+                    let since = match self.landed_since_s {
+                        Some(t) => t,
+                        None => {
+                            self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Landing detected");
+                            self.landed_since_s = Some(now);
+                            now
+                        }
+                    };
+                    let delay = lock(&self.shared.obs)
+                        .params
+                        .get("COM_DISARM_LAND")
+                        .unwrap_or(2.0);
+                    if delay > 0.0 && now - since >= delay {
+                        self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Disarmed by landing");
+                        self.landed_since_s = None;
+                        self.set_armed(false);
+                    }
+                }
+            }
         }
 
         if now >= self.next_hb_s {

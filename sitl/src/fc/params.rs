@@ -38,6 +38,8 @@ impl Params {
         let list = match personality {
             Personality::Px4 => vec![
                 p("COM_OF_LOSS_T", 1.0, F),
+                // Auto-disarm this long after the land detector says landed, s.
+                p("COM_DISARM_LAND", 2.0, F),
                 // 0 = position mode, 1 = altitude, 2 = manual, 3 = RTL, 4 = land, ...
                 p("COM_OBL_RC_ACT", 4.0, I32),
                 p("EKF2_EV_CTRL", 15.0, I32),

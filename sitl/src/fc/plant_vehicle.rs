@@ -431,6 +431,9 @@ impl Vehicle for PlantVehicle {
     fn landed(&self) -> bool {
         self.plant.contact() == Contact::Grounded && self.grounded_s >= self.cfg.land_detect_s
     }
+    fn flying(&self) -> bool {
+        !self.landed()
+    }
 
     fn on_arm(&mut self) {
         self.inner.reset();

@@ -45,6 +45,11 @@ pub trait Vehicle: Send + std::any::Any {
     fn landed(&self) -> bool {
         false
     }
+    /// The land detector says flying: a disarm command is refused unless forced, as both
+    /// firmwares refuse it. A vehicle without a land detector never says so.
+    fn flying(&self) -> bool {
+        false
+    }
     /// Called when the autopilot arms (reset integrators, estimates).
     fn on_arm(&mut self) {}
 }

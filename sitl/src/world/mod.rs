@@ -414,6 +414,21 @@ impl SimWorld {
         vcfg.step_s = 1.0 / sc.plant_rate_hz;
         vcfg.gyro_sigma_rad_s = sc.autopilot.gyro_sigma_rad_s;
         vcfg.seed = seed;
+        // Each firmware's landing as flown in its SITL on this plant (sitl/firmware/README.md,
+        // "land detection"): PX4's AUTO.LAND descends at MPC_LAND_SPEED 0.7 m/s and its land
+        // detector says landed 1.4 s after the touchdown; ArduPilot descends at LAND_SPEED
+        // 0.5 m/s and is land-complete (and disarms) 2.35 s after it — the throttle winding
+        // down to its floor, then LAND_DETECTOR_TRIGGER_SEC.
+        match cfg.personality {
+            Personality::Px4 => {
+                vcfg.land_speed_m_s = 0.7;
+                vcfg.land_detect_s = 1.4;
+            }
+            Personality::Ardupilot => {
+                vcfg.land_speed_m_s = 0.5;
+                vcfg.land_detect_s = 2.35;
+            }
+        }
         let end_effector0 = plant.end_effector_w();
         let vehicle = PlantVehicle::new(plant, vcfg, Some(joints))?;
         let mut fcfg = FcConfig::new(cfg.personality, SocketAddr::from((Ipv4Addr::LOCALHOST, 0)));

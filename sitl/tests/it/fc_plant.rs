@@ -183,6 +183,23 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
         t_climb.vel_w_m_s.z
     );
     assert!(osprey::frames::tilt_rad(&t_climb.att) < 0.05);
+    // A disarm while it flies is refused, as both firmwares refuse one (measured in their
+    // SITLs: PX4 "Disarming denied: not landed", TEMPORARILY_REJECTED; ArduPilot FAILED):
+    // the vehicle flies on, armed.
+    let refused = link.disarm().unwrap_err().to_string();
+    let want = match p {
+        Personality::Px4 => "TEMPORARILY_REJECTED",
+        Personality::Ardupilot => "MAV_RESULT_FAILED",
+    };
+    assert!(refused.contains(want), "{refused}");
+    assert!(fc.armed());
+    if p == Personality::Px4 {
+        assert!(
+            fc.statustexts_sent()
+                .iter()
+                .any(|t| t.contains("Disarming denied: not landed"))
+        );
+    }
     // The servos held the arm where it hung.
     assert!(
         (t_climb.eta_rad[0] - eta0[0]).abs() < 0.05,

@@ -25,13 +25,14 @@ use osprey_sitl::world::faults::{Fault, FaultKind, FaultSchedule};
 /// Simulated time the fault starts, s.
 const AT: f64 = 8.0;
 /// Touchdown bounds for "landed under control", from the plant's own impact record (body
-/// speed and tilt just before the feet met the ground). The emulated autopilot's LAND
-/// descends at `land_speed_m_s` = 0.5 m/s (ArduPilot's LAND_SPEED; PX4's MPC_LAND_SPEED is
-/// 0.7) and the companion's own descents at `guards.stale_descent_m_s` = 0.3 m/s; 0.7 m/s
-/// leaves the vertical-rate loop 40 % overshoot over the faster of them and is still a
-/// walking-pace arrival the gear absorbs. Level within 0.1 rad (5.7°): a controlled vertical
+/// speed and tilt just before the feet met the ground). The emulated PX4's LAND descends at
+/// PX4's `MPC_LAND_SPEED` 0.7 m/s (PX4 SITL touched down at 0.73 m/s on this plant; the
+/// emulated ArduPilot's at LAND_SPEED 0.5 m/s) and the companion's own descents at
+/// `guards.stale_descent_m_s` = 0.3 m/s; 40 % overshoot over the fastest of them, 0.98 m/s,
+/// is still a walking-pace arrival the gear absorbs. (It was 0.7 m/s while the emulated
+/// PX4 landed at ArduPilot's 0.5 m/s.) Level within 0.1 rad (5.7°): a controlled vertical
 /// descent, well inside what tips a quadrotor on its feet.
-const TOUCHDOWN_MAX_M_S: f64 = 0.7;
+const TOUCHDOWN_MAX_M_S: f64 = 1.4 * 0.7;
 const TOUCHDOWN_MAX_TILT_RAD: f64 = 0.1;
 /// The default geofence (`guards.geofence_min_m` / `_max_m`).
 const FENCE_MIN: [f64; 3] = [-4.0, -4.0, -0.5];
@@ -736,17 +737,28 @@ fn given_the_autopilot_heartbeat_lost_while_the_link_still_flows_then_the_heartb
             .collect::<Vec<_>>()
     );
     assert!(!r.logged("mission", "mission complete"));
-    let end = r.f.truth.last().unwrap().t_s;
+    // Landed and disarmed before the mission would have ended (the run itself goes on a
+    // few seconds after, closing down).
+    let done = r
+        .log
+        .events
+        .iter()
+        .find(|e| e.msg.name == "mission" && e.msg.message.contains("disarmed: mission done"))
+        .map(|e| e.msg.t_s)
+        .expect("no disarm in the log");
     assert!(
-        end < mission_s,
-        "ended at {end} s: the guard did not land it"
+        done < mission_s,
+        "disarmed at {done} s: the guard did not land it"
     );
     // LAND was accepted (ACKed) though no heartbeat could confirm it: no fallback descent.
     assert!(!r.has("land_refused"), "{:?}", r.failsafes());
     assert!(r.logged("command", "Land: accepted, not confirmed"));
     // The guard's 3 s timeout, then the autopilot's LAND: down a few seconds later, not at
     // the mission's end.
-    let lowest_before = r.lowest_between(at, at + 2.9);
+    // The last heartbeat came up to 1 s (its period) before `at`, so the guard's 3 s run
+    // out from `at` + 2 s: level until then (here it fired at 8.53 s, and PX4's LAND goes
+    // down at 0.7 m/s).
+    let lowest_before = r.lowest_between(at, at + 2.0);
     assert!(
         lowest_before > 0.9,
         "sank before the timeout: {lowest_before}"

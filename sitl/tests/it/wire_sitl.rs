@@ -272,3 +272,72 @@ fn given_the_ardupilot_personality_when_the_companion_engages_then_it_sets_the_e
         Some((397_392_000, -1_049_903_000, 1_600_000))
     );
 }
+
+/// Each firmware's landing, flown in its SITL on this plant (the paper lemniscate,
+/// 2026-12-22; sitl/firmware/README.md "land detection"). PX4's AUTO.LAND touched down at
+/// 0.73 m/s; its land detector said landed 1.4 s later and, left alone, PX4 disarmed
+/// `COM_DISARM_LAND` 2 s after that (3.62 s after the touchdown); it refused the
+/// companion's disarm until landed (TEMPORARILY_REJECTED) and took the companion's second
+/// ask (2.62 s after the touchdown, the first ask came late there). ArduPilot's LAND touched
+/// down at 0.54 m/s and disarmed by itself 2.33 s later, refusing the companion's ask
+/// (FAILED). Before, both personalities of the emulator touched at 0.52 m/s and took the
+/// companion's first ask 0.5 s after the touchdown.
+#[test]
+fn given_each_personality_when_it_lands_then_speed_and_disarm_delay_are_its_firmwares() {
+    let s = scenario();
+    // (personality, log tag, firmware touchdown m/s, disarm window after the touchdown s,
+    // the refusal the companion's first ask must get). PX4: after its detector's 1.4 s,
+    // before its own auto-disarm at 3.4 s (the companion's retry lands in between); ArduPilot:
+    // its own 2.33 s, ± one companion tick and the lockstep's rounding.
+    let cases = [
+        (
+            Personality::Px4,
+            "land-px4",
+            0.727,
+            (1.4, 3.4),
+            Some("TEMPORARILY_REJECTED"),
+        ),
+        (Personality::Ardupilot, "land-ap", 0.54, (2.03, 2.63), None),
+    ];
+    for (p, tag, speed_ref, (after, before), refusal) in cases {
+        let dir = log_dir(tag);
+        let f = wire::run(
+            &s,
+            &Config::default(),
+            &WireOptions {
+                log_dir: dir.clone(),
+                personality: Some(p),
+                ..WireOptions::default()
+            },
+        )
+        .unwrap();
+        let td = f.touchdown.expect("it touched down");
+        let end = f.truth.last().unwrap().t_s;
+        let delay = end - td.time_s;
+        eprintln!(
+            "{p:?}: touchdown {:.3} m/s, disarmed {delay:.2} s after it (firmware {speed_ref} m/s; window {after}–{before} s)",
+            td.speed_m_s
+        );
+        assert!(
+            (td.speed_m_s - speed_ref).abs() <= 0.06,
+            "{p:?}: touchdown {} m/s vs the firmware's {speed_ref}",
+            td.speed_m_s
+        );
+        assert!(
+            (after..=before).contains(&delay),
+            "{p:?}: disarmed {delay:.2} s after the touchdown, outside {after}–{before} s"
+        );
+        if let Some(refusal) = refusal {
+            let log = osprey::log::reader::read_file(&f.report.log_path).unwrap();
+            assert!(
+                log.events
+                    .iter()
+                    .any(|e| e.msg.message.contains("refused disarming")
+                        && e.msg.message.contains(refusal)),
+                "{p:?}: the companion's early disarm was not refused with {refusal}"
+            );
+        }
+        assert!(!f.card.crashed);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

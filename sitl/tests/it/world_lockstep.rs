@@ -349,11 +349,17 @@ fn silent_companion_failsafe(personality: Personality, timeout_s: f64) {
     );
     let down = world.truth();
     assert_eq!(down.contact, Contact::Grounded);
-    // About 0.5 m/s down from where the failsafe found it, plus the land detector's 0.5 s
-    // (and up to 1 s to arrest what the last setpoint left it doing).
+    // Down at the personality's land speed from where the failsafe found it, then its land
+    // detector and disarm delay, as its firmware measured (PX4: 0.7 m/s, landed 1.4 s after
+    // the touchdown, disarmed `COM_DISARM_LAND` 2 s later; ArduPilot: 0.5 m/s, disarmed
+    // 2.35 s after it) — and up to 1 s to arrest what the last setpoint left it doing.
+    let (speed, after_touchdown) = match personality {
+        Personality::Px4 => (0.7, 1.4 + 2.0),
+        Personality::Ardupilot => (0.5, 2.35),
+    };
     let drop_m = z_at_failsafe.unwrap() - down.state.pos_w_m.z;
     let landing_s = down.t_s - fs[0].t_s;
-    let nominal = drop_m / 0.5 + 0.5;
+    let nominal = drop_m / speed + after_touchdown;
     assert!(
         landing_s > nominal - 0.3 && landing_s < nominal + 1.0,
         "landing took {landing_s} s for {drop_m} m (nominal {nominal} s)"
