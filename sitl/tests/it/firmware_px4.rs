@@ -74,7 +74,9 @@ fn real_px4_flies_the_paper_lemniscate_picks_drops_lands_and_disarms() {
         "slower than real time: {} s wall",
         c.wall_s
     );
-    // PX4 itself said it disarmed after landing.
+    // PX4 refused the companion's first disarm (its land detector had not said landed yet)
+    // and took a later ask: the companion asks again each second (`runtime::mission`,
+    // DISARM_RETRY_S); before it did, PX4 disarmed itself ("Disarmed by landing").
     let log = std::fs::read_dir(&dir)
         .unwrap()
         .filter_map(Result::ok)
@@ -83,6 +85,10 @@ fn real_px4_flies_the_paper_lemniscate_picks_drops_lands_and_disarms() {
         .expect("PX4's console log in the run directory");
     let text = std::fs::read_to_string(log).unwrap();
     assert!(text.contains("Armed by external command"), "{text}");
-    assert!(text.contains("Disarmed by landing"), "{text}");
+    assert!(text.contains("Disarming denied: not landed"), "{text}");
+    assert!(
+        text.contains("Disarmed by external command") || text.contains("Disarmed by landing"),
+        "{text}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
