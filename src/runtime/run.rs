@@ -412,6 +412,21 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
     if let Some(h) = arm_thread {
         join(h, "arm");
     }
+    // Outcomes of commands still in flight when the loop ended (a disarm the heartbeat
+    // confirmed before its ACK was waited out): logged, not lost with the loop.
+    let end = clock.now();
+    for (level, text, _, _) in ev_rx.try_iter() {
+        if level >= Level::Error {
+            report.errors.push(text.clone());
+        }
+        let _ = sender.event(Event {
+            stamp: end,
+            level,
+            source: "command",
+            message: text.into(),
+        });
+    }
+
     // The run's counters go into the log's closing record, so `osprey review` can score a
     // real flight with them.
     report.wall_s = wall.elapsed().as_secs_f64();

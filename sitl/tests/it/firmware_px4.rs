@@ -84,6 +84,20 @@ fn real_px4_flies_the_paper_lemniscate_picks_drops_lands_and_disarms() {
         .find(|p| p.exists())
         .expect("PX4's console log in the run directory");
     let text = std::fs::read_to_string(log).unwrap();
+    // The companion's log holds the outcome of its last disarm, though the heartbeat said
+    // "disarmed" (ending the loop) before the command's wait was over.
+    let ours = osprey::log::reader::read_file(&f.report.log_path).unwrap();
+    let disarms: Vec<&str> = ours
+        .events
+        .iter()
+        .filter(|e| e.msg.name == "command" && e.msg.message.starts_with("Disarm"))
+        .map(|e| e.msg.message.as_str())
+        .collect();
+    assert!(disarms.iter().any(|m| m.contains("refused")), "{disarms:?}");
+    assert!(
+        disarms.iter().any(|m| !m.contains("refused")),
+        "{disarms:?}"
+    );
     assert!(text.contains("Armed by external command"), "{text}");
     assert!(text.contains("Disarming denied: not landed"), "{text}");
     assert!(
