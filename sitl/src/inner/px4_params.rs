@@ -92,36 +92,34 @@ pub const NAMES: [&str; 22] = [
 impl Px4RateParams {
     /// Set one parameter by its PX4 name; `false` if the name is not one of [`NAMES`].
     pub fn set(&mut self, name: &str, value: f64) -> bool {
-        let Some(i) = NAMES.iter().position(|n| *n == name) else {
-            return false;
-        };
-        let axis = i % 3;
-        match i / 3 {
-            0 => self.att_p[axis] = value,
-            1 => self.rate_max_deg_s[axis] = value,
-            2 => self.rate_p[axis] = value,
-            3 => self.rate_i[axis] = value,
-            4 => self.rate_d[axis] = value,
-            5 => self.rate_k[axis] = value,
-            6 => self.int_lim[axis] = value,
-            _ => self.dgyro_cutoff_hz = value,
+        match self.slot(name) {
+            Some(v) => {
+                *v = value;
+                true
+            }
+            None => false,
         }
-        true
     }
 
     /// The value of one parameter by its PX4 name.
     pub fn get(&self, name: &str) -> Option<f64> {
+        self.clone().slot(name).map(|v| *v)
+    }
+
+    /// Where the parameter `name` lives: [`NAMES`] is three per field (roll, pitch, yaw),
+    /// then the D-term cutoff.
+    fn slot(&mut self, name: &str) -> Option<&mut f64> {
         let i = NAMES.iter().position(|n| *n == name)?;
         let axis = i % 3;
         Some(match i / 3 {
-            0 => self.att_p[axis],
-            1 => self.rate_max_deg_s[axis],
-            2 => self.rate_p[axis],
-            3 => self.rate_i[axis],
-            4 => self.rate_d[axis],
-            5 => self.rate_k[axis],
-            6 => self.int_lim[axis],
-            _ => self.dgyro_cutoff_hz,
+            0 => &mut self.att_p[axis],
+            1 => &mut self.rate_max_deg_s[axis],
+            2 => &mut self.rate_p[axis],
+            3 => &mut self.rate_i[axis],
+            4 => &mut self.rate_d[axis],
+            5 => &mut self.rate_k[axis],
+            6 => &mut self.int_lim[axis],
+            _ => &mut self.dgyro_cutoff_hz,
         })
     }
 }

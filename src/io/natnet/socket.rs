@@ -167,27 +167,8 @@ impl StampedSocket {
         out.clear();
         let n = bufs.len().min(MAX_BATCH);
         let mut raws: [Option<sys::Raw>; MAX_BATCH] = [None; MAX_BATCH];
-        let r = if self.kernel_stamps || self.overflow_counter {
-            sys::recv_batch(&self.sock, &mut bufs[..n], &mut raws)
-        } else {
-            let mut got = 0;
-            for (b, slot) in bufs[..n].iter_mut().zip(raws.iter_mut()) {
-                match self.sock.recv_from(b) {
-                    Ok((len, src)) => {
-                        *slot = Some(sys::Raw {
-                            len,
-                            src,
-                            arrival_ns: None,
-                            drops: None,
-                        });
-                        got += 1;
-                    }
-                    Err(e) if got > 0 && nothing_to_read(&e) => break,
-                    Err(e) => return Err(e),
-                }
-            }
-            Ok(got)
-        };
+        // recvmmsg reads with or without stamps asked for (no control messages then).
+        let r = sys::recv_batch(&self.sock, &mut bufs[..n], &mut raws);
         match r {
             Ok(_) => {}
             Err(e) if nothing_to_read(&e) => return Ok(0),
@@ -557,8 +538,7 @@ mod sys {
             drops: None,
         })
     }
-    /// No stamps or drop counts to ask for here, so the batch read is never reached
-    /// (`try_recv_batch` reads one datagram at a time without them).
+    /// No `recvmmsg` here: one datagram at a time, until the queue runs dry.
     pub fn recv_batch(
         sock: &UdpSocket,
         bufs: &mut [Vec<u8>],
@@ -571,7 +551,7 @@ mod sys {
                     *slot = Some(r);
                     got += 1;
                 }
-                Err(e) if got > 0 && e.kind() == io::ErrorKind::WouldBlock => break,
+                Err(e) if got > 0 && super::nothing_to_read(&e) => break,
                 Err(e) => return Err(e),
             }
         }
