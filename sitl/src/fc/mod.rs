@@ -11,11 +11,13 @@
 //! |---|---|---|
 //! | modes | DO_SET_MODE / SET_MODE custom mode, main<<16 \| sub<<24 | DO_SET_MODE / SET_MODE, mode number |
 //! | external mode | OFFBOARD (6); refused unless setpoints arrive at ≥ 2 Hz | GUIDED_NOGPS (20) |
-//! | loss of setpoints | after COM_OF_LOSS_T → AUTO.LAND | after GUID_TIMEOUT → level, LAND |
+//! | loss of setpoints | after COM_OF_LOSS_T → the mode of COM_OBL_RC_ACT (default Position; without a remote: zero horizontal velocity, descend at the land speed), OFFBOARD again when setpoints return (`px4_failsafe`) | after GUID_TIMEOUT → level, LAND |
 //! | loss of the GCS heartbeat | — (PX4 only warns about a lost mission computer) | with FS_GCS_ENABLE ≠ 0: FS_GCS_TIMEOUT after the last HEARTBEAT from system MAV_GCS_SYSID (once one was seen) → "GCS Failsafe", LAND if armed, arming refused until it clears |
 //! | landing mode | holds the entry position (MPC_XY_P, MPC_XY_VEL_P_ACC, MPC_TILTMAX_LND) | holds it (PSC_POSXY_P, PSC_VELXY_P, 20° lean) |
 //! | thrust | normalised 0..1 | normalised only with GUID_OPTIONS bit 3, else climb rate |
 //! | parameters | bytewise integer encoding | C-cast encoding |
+//!
+//! PX4 arms only in OFFBOARD (no remote, no global position: its other modes cannot arm).
 //!
 //! Both: arming checks (a fresh vision pose is needed — under mocap the EKF has no position
 //! without it — and, in the external mode, a live setpoint stream), HEARTBEAT (1 Hz and on
@@ -51,6 +53,7 @@
 
 pub mod params;
 pub mod plant_vehicle;
+pub mod px4_failsafe;
 pub mod vehicle;
 
 use std::collections::{HashMap, VecDeque};
@@ -84,9 +87,9 @@ pub enum Personality {
 }
 
 // PX4 main modes and AUTO sub-modes (px4_custom_mode.h).
-const PX4_POSCTL: u32 = 3 << 16;
+const PX4_POSCTL: u32 = px4_failsafe::POSCTL;
 const PX4_OFFBOARD: u32 = 6 << 16;
-const PX4_AUTO_LAND: u32 = (4 << 16) | (6 << 24);
+const PX4_AUTO_LAND: u32 = px4_failsafe::AUTO_LAND;
 const PX4_KNOWN: [u32; 8] = [
     1 << 16,
     2 << 16,
@@ -632,6 +635,9 @@ struct Emulator {
     landed_since_s: Option<f64>,
     /// PX4's `_have_taken_off_since_arming`: its land detector said flying since the arm.
     flown_since_arm: bool,
+    /// PX4: the mode its offboard-loss fallback chose (`px4_failsafe`); OFFBOARD again when
+    /// the setpoints return, unless a commanded mode change or a disarm came first.
+    offboard_fallback: Option<u32>,
 }
 
 impl Emulator {
@@ -672,6 +678,7 @@ impl Emulator {
             gcs_failsafe: false,
             landed_since_s: None,
             flown_since_arm: false,
+            offboard_fallback: None,
         }
     }
 
@@ -1087,6 +1094,8 @@ impl Emulator {
             );
             return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
         }
+        // A commanded mode is the user's intention now: no return to OFFBOARD by itself.
+        self.offboard_fallback = None;
         self.set_mode(custom);
         MavResult::MAV_RESULT_ACCEPTED
     }
@@ -1105,6 +1114,17 @@ impl Emulator {
         }
         if self.gcs_failsafe {
             self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "Arm: GCS failsafe on");
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        // PX4 under mocap alone, without a remote (as PX4 SITL): the manual modes need manual
+        // control, Hold / Return / Mission a global position, Land prevents arming
+        // (`ModeUtil/mode_requirements.cpp`, `ModeChecks`): of the modes it knows only OFFBOARD
+        // can arm. Commander says only this.
+        if self.cfg.personality == Personality::Px4 && self.mode() != PX4_OFFBOARD {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Arming denied: Resolve system health failures first",
+            );
             return MavResult::MAV_RESULT_DENIED;
         }
         if self.mode() == self.external_mode()
@@ -1212,6 +1232,63 @@ impl Emulator {
         }
     }
 
+    /// PX4's offboard-loss fallback (`px4_failsafe`): "Failsafe activated", then the mode of
+    /// `COM_OBL_RC_ACT` (default Position), or a disarm for 7.
+    fn px4_offboard_lost(&mut self, now: f64) {
+        let act = lock(&self.shared.obs)
+            .params
+            .get("COM_OBL_RC_ACT")
+            .unwrap_or(0.0);
+        self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe activated");
+        match px4_failsafe::offboard_loss_action(act) {
+            px4_failsafe::OffboardLossAction::Mode { custom, name } => {
+                lock(&self.shared.obs).failsafes.push(Failsafe {
+                    t_s: now,
+                    reason: format!("offboard control lost: {name} (COM_OBL_RC_ACT {act})"),
+                    new_mode: custom,
+                });
+                self.set_mode(custom);
+                self.offboard_fallback = Some(custom);
+            }
+            px4_failsafe::OffboardLossAction::Disarm => {
+                let mode = self.mode();
+                lock(&self.shared.obs).failsafes.push(Failsafe {
+                    t_s: now,
+                    reason: format!("offboard control lost: Disarm (COM_OBL_RC_ACT {act})"),
+                    new_mode: mode,
+                });
+                self.set_armed(false);
+            }
+        }
+    }
+
+    /// PX4's mode fallback clears with its condition: setpoints fresh again (within
+    /// `COM_OF_LOSS_T`) while still in the fallback's mode → OFFBOARD, the mode the user
+    /// intended all along (no announcement).
+    fn px4_offboard_regained(&mut self, now: f64) {
+        let Some(fallback) = self.offboard_fallback else {
+            return;
+        };
+        if !self.armed() || self.mode() != fallback {
+            self.offboard_fallback = None;
+            return;
+        }
+        let timeout = lock(&self.shared.obs)
+            .params
+            .get("COM_OF_LOSS_T")
+            .unwrap_or(1.0);
+        let fresh = self
+            .setpoint_times
+            .back()
+            .is_some_and(|t| now - *t <= timeout);
+        if fresh {
+            self.offboard_fallback = None;
+            self.set_mode(PX4_OFFBOARD);
+            // The setpoint that brought it back counts: the loss timer runs from it.
+            self.target_since_mode = true;
+        }
+    }
+
     fn tick(&mut self, now: f64) {
         while self
             .pending_targets
@@ -1224,12 +1301,9 @@ impl Emulator {
         }
         // Failsafe: the external mode with a stale setpoint stream.
         if self.mode() == self.external_mode() && self.target_since_mode {
-            let (param, what) = match self.cfg.personality {
-                Personality::Px4 => ("COM_OF_LOSS_T", "Failsafe: offboard control lost, landing"),
-                Personality::Ardupilot => (
-                    "GUID_TIMEOUT",
-                    "Guided: attitude timeout, levelling, landing",
-                ),
+            let param = match self.cfg.personality {
+                Personality::Px4 => "COM_OF_LOSS_T",
+                Personality::Ardupilot => "GUID_TIMEOUT",
             };
             let timeout = lock(&self.shared.obs).params.get(param).unwrap_or(1.0);
             let stale = self
@@ -1237,16 +1311,23 @@ impl Emulator {
                 .back()
                 .is_none_or(|t| now - *t > timeout);
             if stale {
-                let land = self.land_mode();
-                self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, what);
-                lock(&self.shared.obs).failsafes.push(Failsafe {
-                    t_s: now,
-                    reason: what.to_string(),
-                    new_mode: land,
-                });
-                self.set_mode(land);
+                match self.cfg.personality {
+                    Personality::Px4 => self.px4_offboard_lost(now),
+                    Personality::Ardupilot => {
+                        let what = "Guided: attitude timeout, levelling, landing";
+                        let land = self.land_mode();
+                        self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, what);
+                        lock(&self.shared.obs).failsafes.push(Failsafe {
+                            t_s: now,
+                            reason: what.to_string(),
+                            new_mode: land,
+                        });
+                        self.set_mode(land);
+                    }
+                }
             }
         }
+        self.px4_offboard_regained(now);
 
         self.check_gcs_failsafe(now);
 
@@ -1348,6 +1429,18 @@ impl Emulator {
                 thrust: ThrustCommand::Descend,
             };
         }
+        // PX4 in the offboard-loss fallback's Position / Altitude without a remote: the
+        // flight task cannot run; the position controller's failsafe setpoint holds zero
+        // horizontal velocity (level without a velocity estimate) and descends at the land
+        // speed.
+        if self.offboard_fallback == Some(self.mode())
+            && px4_failsafe::needs_manual_control(self.mode())
+        {
+            return VehicleCommand {
+                q_ned_frd: self.hold_attitude(yaw, None).unwrap_or(level),
+                thrust: ThrustCommand::Descend,
+            };
+        }
         // Any other mode with the sticks centred: level, hold the altitude.
         VehicleCommand {
             q_ned_frd: level,
@@ -1363,6 +1456,12 @@ impl Emulator {
     /// point or once the vision pose is stale: the estimator has no position then.
     fn land_attitude(&self, yaw: f64) -> Option<UnitQuaternion<f64>> {
         let hold = self.land_hold_ned?;
+        self.hold_attitude(yaw, Some(hold))
+    }
+
+    /// The horizontal hold of [`Self::land_attitude`]: towards `hold` (NED x, y), or, with
+    /// `None`, zero velocity alone (PX4's failsafe setpoint; tilt limit `MPC_TILTMAX_AIR`).
+    fn hold_attitude(&self, yaw: f64, hold: Option<[f64; 2]>) -> Option<UnitQuaternion<f64>> {
         if !self.vision_ok(self.now_s) {
             return None;
         }
@@ -1373,7 +1472,11 @@ impl Emulator {
                 Personality::Px4 => (
                     o.params.get("MPC_XY_P").unwrap_or(0.95),
                     o.params.get("MPC_XY_VEL_P_ACC").unwrap_or(1.8),
-                    o.params.get("MPC_TILTMAX_LND").unwrap_or(12.0),
+                    if hold.is_some() {
+                        o.params.get("MPC_TILTMAX_LND").unwrap_or(12.0)
+                    } else {
+                        o.params.get("MPC_TILTMAX_AIR").unwrap_or(45.0)
+                    },
                 ),
                 Personality::Ardupilot => (
                     o.params.get("PSC_POSXY_P").unwrap_or(1.0),
@@ -1382,7 +1485,8 @@ impl Emulator {
                 ),
             }
         };
-        let e = [hold[0] - v.pos_ned.x, hold[1] - v.pos_ned.y];
+        // Without a hold point the velocity setpoint is zero.
+        let e = hold.map_or([0.0, 0.0], |h| [h[0] - v.pos_ned.x, h[1] - v.pos_ned.y]);
         let a = [
             kv * (kp * e[0] - self.vel_ned.x),
             kv * (kp * e[1] - self.vel_ned.y),

@@ -40,8 +40,9 @@ impl Params {
                 p("COM_OF_LOSS_T", 1.0, F),
                 // Auto-disarm this long after the land detector says landed, s.
                 p("COM_DISARM_LAND", 2.0, F),
-                // 0 = position mode, 1 = altitude, 2 = manual, 3 = RTL, 4 = land, ...
-                p("COM_OBL_RC_ACT", 4.0, I32),
+                // Offboard-loss action, PX4's default 0 = Position (`fc::px4_failsafe`):
+                // 1 = Altitude, 2 = Stabilized, 3 = Return, 4 = Land, 5 = Hold, 7 = Disarm.
+                p("COM_OBL_RC_ACT", 0.0, I32),
                 p("EKF2_EV_CTRL", 15.0, I32),
                 p("EKF2_HGT_REF", 3.0, I32),
                 p("EKF2_EV_DELAY", 0.0, F),
@@ -49,6 +50,8 @@ impl Params {
                 p("MPC_XY_P", 0.95, F),
                 p("MPC_XY_VEL_P_ACC", 1.8, F),
                 p("MPC_TILTMAX_LND", 12.0, F),
+                // The tilt limit of the offboard-loss failsafe's velocity hold.
+                p("MPC_TILTMAX_AIR", 45.0, F),
             ],
             Personality::Ardupilot => vec![
                 p("GUID_OPTIONS", 0.0, I32),

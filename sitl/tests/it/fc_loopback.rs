@@ -226,13 +226,18 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
     assert!(link.message_count(1) > 0, "SYS_STATUS streamed");
 
     // Stopping the stream triggers the emulator's failsafe; the companion reports the change.
+    // PX4 falls back to COM_OBL_RC_ACT's mode (default Position, as PX4 SITL did), ArduPilot
+    // (emulated) lands.
+    let failsafe_mode = match p {
+        Personality::Px4 => "POSCTL",
+        Personality::Ardupilot => "LAND",
+    };
     let cursor = 0;
     let land = link
-        .wait_event(
-            cursor,
-            Duration::from_secs(4),
-            |e| matches!(e, LinkEvent::ModeChanged { to, .. } if to.kind() == FlightMode::Land),
-        )
+        .wait_event(cursor, Duration::from_secs(4), |e| {
+            matches!(e, LinkEvent::ModeChanged { from: Some(from), to }
+                    if from.kind() == FlightMode::External && to.name() == failsafe_mode)
+        })
         .expect("companion reports the failsafe mode change");
     let after = land.at.duration_since(stream_stopped).as_secs_f64();
     assert!(
@@ -241,10 +246,21 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
     );
     let fs = fc.failsafes();
     assert_eq!(fs.len(), 1, "{fs:?}");
-    // The STATUSTEXT that says why arrived as an event too.
+    // The STATUSTEXT that says so arrived as an event too (PX4's says only "Failsafe
+    // activated"; the emulator's record says why).
+    let said = match p {
+        Personality::Px4 => {
+            assert!(
+                fs[0].reason.contains("offboard control lost: Position"),
+                "{fs:?}"
+            );
+            "Failsafe activated".to_string()
+        }
+        Personality::Ardupilot => fs[0].reason.clone(),
+    };
     assert!(link.events_since(0).iter().any(|e| matches!(
         &e.event,
-        LinkEvent::StatusText { text, .. } if text == &fs[0].reason
+        LinkEvent::StatusText { text, .. } if text == &said
     )));
     // And the earlier mode/arming changes were reported in order.
     let changes: Vec<String> = link
@@ -257,7 +273,7 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
         })
         .collect();
     let expect: Vec<String> = match p {
-        Personality::Px4 => ["POSCTL", "OFFBOARD", "armed=true", "AUTO.LAND"],
+        Personality::Px4 => ["POSCTL", "OFFBOARD", "armed=true", "POSCTL"],
         Personality::Ardupilot => ["STABILIZE", "GUIDED_NOGPS", "armed=true", "LAND"],
     }
     .iter()
@@ -267,7 +283,7 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
 }
 
 #[test]
-fn px4_connect_offboard_arm_stream_and_offboard_loss_lands() {
+fn px4_connect_offboard_arm_stream_and_offboard_loss_falls_back_to_position() {
     connect_mode_arm_stream_failsafe(Personality::Px4, AutopilotProfile::Px4);
 }
 

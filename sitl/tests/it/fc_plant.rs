@@ -257,14 +257,17 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
         lp.pos_ned_m
     );
 
-    // When the stream stops, then the failsafe levels, descends and disarms on touchdown.
+    // When the stream stops, then the failsafe levels, descends and disarms on touchdown:
+    // PX4 in Position (COM_OBL_RC_ACT's default; without a remote its failsafe setpoint
+    // descends at the land speed and holds zero horizontal velocity), ArduPilot in LAND.
     let stopped = Instant::now();
     let cursor = link.event_cursor();
-    link.wait_event(
-        cursor,
-        Duration::from_secs(10),
-        |e| matches!(e, LinkEvent::ModeChanged { to, .. } if to.kind() == FlightMode::Land),
-    )
+    link.wait_event(cursor, Duration::from_secs(10), |e| {
+        matches!(e, LinkEvent::ModeChanged { to, .. } if match p {
+            Personality::Px4 => to.name() == "POSCTL",
+            Personality::Ardupilot => to.kind() == FlightMode::Land,
+        })
+    })
     .expect("the companion sees the failsafe's mode change");
     let mut max_descent = 0.0f64;
     let mut levelled = false;
@@ -324,7 +327,7 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
 }
 
 #[test]
-fn px4_offboard_flies_the_plant_and_offboard_loss_lands_it() {
+fn px4_offboard_flies_the_plant_and_offboard_loss_descends_it_in_position() {
     fly_and_failsafe(Personality::Px4, AutopilotProfile::Px4);
 }
 

@@ -291,7 +291,10 @@ impl Run {
 
 impl Drop for Run {
     fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.dir);
+        // OSPREY_KEEP_RUNS=1 keeps the flight's directory (its MCAP) for a look afterwards.
+        if std::env::var_os("OSPREY_KEEP_RUNS").is_none() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
     }
 }
 
@@ -454,9 +457,11 @@ fn given_the_mavlink_link_silent_for_2_s_then_the_autopilot_lands_and_the_compan
         "silent",
     );
     r.check_common();
-    // PX4's COM_OF_LOSS_T (1 s) expires inside the 2 s: the autopilot lands by itself. The
-    // companion, hearing it again in AUTO.LAND (a mode it did not ask for), stops
-    // commanding: the pilot/autopilot has the vehicle.
+    // PX4's COM_OF_LOSS_T (1 s) expires inside the 2 s: the autopilot falls back to
+    // Position (COM_OBL_RC_ACT's default), which without a remote descends at the land
+    // speed. Its heartbeat reaches the companion before its first setpoint does (PX4 would be
+    // back in OFFBOARD with that setpoint, as PX4 SITL was): the companion, hearing a mode it
+    // did not ask for, stops commanding, and the fallback's descent lands the vehicle.
     assert!(
         r.f.autopilot_failsafes
             .iter()
@@ -479,8 +484,8 @@ fn given_the_mavlink_link_silent_for_2_s_then_the_autopilot_lands_and_the_compan
     r.row(
         "07",
         "MAVLink link silent 2 s",
-        "autopilot COM_OF_LOSS_T → LAND; companion yields",
-        "landed by the autopilot, disarmed",
+        "autopilot COM_OF_LOSS_T → Position (no remote: descends at the land speed); companion hears Position, yields",
+        "landed by the autopilot's fallback, disarmed (COM_DISARM_LAND)",
     );
 }
 
@@ -854,8 +859,8 @@ fn given_mocap_lost_and_the_autopilot_refusing_land_then_the_companion_descends_
 fn given_the_autopilot_ignoring_land_then_its_own_setpoint_loss_failsafe_lands_it() {
     // LAND dropped unanswered. The companion waits for the ACK (3 × 0.5 s per attempt, wall
     // time) and streams nothing meanwhile (a LAND means "stop commanding attitude"), so the
-    // autopilot's COM_OF_LOSS_T (1 s) fires first and lands it; the heartbeat then shows
-    // AUTO.LAND, which is what the companion asked for, so it does not fly its own descent.
+    // autopilot's COM_OF_LOSS_T (1 s) fires first: Position, which without a remote descends
+    // at the land speed and disarms on the ground.
     let r = fly(
         &scenario("ignore-land", 10.0),
         FaultSchedule::single(0.0, 1e9, FaultKind::IgnoreLand),
@@ -875,8 +880,8 @@ fn given_the_autopilot_ignoring_land_then_its_own_setpoint_loss_failsafe_lands_i
     r.row(
         "20",
         "autopilot ignores LAND (no ACK, mission end)",
-        "none of ours: setpoints stop while the ACK is awaited → the autopilot's COM_OF_LOSS_T → LAND",
-        "landed by the autopilot's failsafe, disarmed",
+        "none of ours: setpoints stop while the ACK is awaited → the autopilot's COM_OF_LOSS_T → Position (no remote: descends)",
+        "landed by the autopilot's fallback, disarmed",
     );
 }
 

@@ -80,6 +80,7 @@ fn companion(
     hover_norm: f64,
     ground_z: f64,
     last_frame: i32,
+    silent: std::ops::Range<i32>,
 ) -> Vec<Seen> {
     let g = 9.80665;
     let mut prev: Option<(f64, Vector3<f64>)> = None;
@@ -102,6 +103,10 @@ fn companion(
         }
         prev = Some((t, p));
 
+        // A silent link: the frame is read, nothing goes out (no vision, no setpoint).
+        if silent.contains(&r.frame.frame_number) {
+            continue;
+        }
         if r.frame.frame_number == ENGAGE_FRAME {
             link.engage().unwrap();
             link.arm().unwrap();
@@ -161,7 +166,10 @@ fn companion(
 /// A world for the scenario and a companion connected to it (not yet running).
 fn world_and_companion(
     cfg: WorldConfig,
-) -> (SimWorld, impl FnOnce(i32) -> Vec<Seen> + Send + 'static) {
+) -> (
+    SimWorld,
+    impl FnOnce(i32, std::ops::Range<i32>) -> Vec<Seen> + Send + 'static,
+) {
     let params = cfg.scenario.vehicle_params().unwrap();
     let hover_norm = params.total_mass_kg() * 9.80665
         / (4.0 * params.rotors.k_f * params.rotors.speed_max_rad_s.powi(2));
@@ -203,7 +211,9 @@ fn world_and_companion(
     arm.configure().unwrap();
     arm.set_torque(true).unwrap();
     assert_eq!(world.time_s(), 0.0, "connecting did not move the clock");
-    let run = move |last_frame| companion(natnet, link, arm, hover_norm, ground_z, last_frame);
+    let run = move |last_frame, silent| {
+        companion(natnet, link, arm, hover_norm, ground_z, last_frame, silent)
+    };
     (world, run)
 }
 
@@ -211,7 +221,7 @@ fn run_once() -> Run {
     let scenario = Scenario::from_toml_str("world-hover", SCENARIO).unwrap();
     let (mut world, companion) = world_and_companion(WorldConfig::new(scenario));
     let wall = Instant::now();
-    let comp = std::thread::spawn(move || companion(FRAMES as i32 - 1));
+    let comp = std::thread::spawn(move || companion(FRAMES as i32 - 1, 0..0));
     let mut states = Vec::with_capacity(FRAMES as usize);
     for _ in 0..FRAMES {
         world.step_mocap_period().unwrap();
@@ -302,7 +312,7 @@ fn silent_companion_failsafe(personality: Personality, timeout_s: f64) {
     let (mut world, companion) = world_and_companion(cfg);
     // Given a companion that flies to 1 m and goes silent after frame 480 (4 s)...
     let last = 480;
-    let comp = std::thread::spawn(move || companion(last));
+    let comp = std::thread::spawn(move || companion(last, 0..0));
     for _ in 0..=last {
         world.step_mocap_period().unwrap();
         assert_eq!(
@@ -472,7 +482,7 @@ fn a_frame_is_the_plant_at_its_exposure_published_one_latency_later() {
     assert_eq!(scenario.mocap.latency_s, period);
     let (mut world, companion) = world_and_companion(WorldConfig::new(scenario));
     let last = 300;
-    let comp = std::thread::spawn(move || companion(last));
+    let comp = std::thread::spawn(move || companion(last, 0..0));
     let mut published = Vec::new();
     for k in 0..=last {
         let f = world.step_mocap_period().unwrap();
@@ -549,4 +559,89 @@ fn the_object_body_and_the_vehicle_decode_to_the_plant_around_a_pick() {
         assert_eq!(truth.payload_held, f.t_s >= 0.1, "at {} s", f.t_s);
         assert!((object.pos_w_m - truth.end_effector_w_m).amax() < 2e-3);
     }
+}
+
+/// PX4 SITL with the MAVLink link silent 3 s (`firmware_failsafes`, its ULog): offboard lost
+/// after COM_OF_LOSS_T, nav state Position (COM_OBL_RC_ACT's default), whose flight task
+/// cannot run without a remote, so the failsafe setpoint descended it at MPC_LAND_SPEED;
+/// when the setpoints came back it was in OFFBOARD again by itself and climbed back. The
+/// emulated PX4 does the same.
+#[test]
+fn px4_lockstep_link_silent_2_s_falls_back_to_position_descends_and_resumes_offboard() {
+    let scenario = Scenario::from_toml_str("world-hover", SCENARIO).unwrap();
+    let mut cfg = WorldConfig::new(scenario);
+    cfg.personality = Personality::Px4;
+    let (mut world, companion) = world_and_companion(cfg);
+    // Given a companion at 1 m that sends nothing for frames 481..720 (2 s) and then answers
+    // again until frame 1199 (10 s)...
+    let (silent, last) = (481..721, 1199);
+    let comp = std::thread::spawn(move || companion(last, silent));
+    let mut fallback_at = None;
+    let mut fastest_descent = 0.0f64;
+    let mut low = f64::INFINITY;
+    let mut resumed_at = None;
+    for frame in 0..=last {
+        world.step_mocap_period().unwrap();
+        let quiet = (481..721).contains(&frame);
+        let bound = Duration::from_millis(if quiet { 2 } else { 10_000 });
+        let answer = world.wait_for_answer(bound);
+        assert_eq!(
+            answer == Answer::TimedOut,
+            quiet,
+            "frame {frame}: {answer:?}"
+        );
+        let t = world.truth();
+        if fallback_at.is_none() && t.custom_mode == 3 << 16 && frame > 481 {
+            fallback_at = Some(t.t_s);
+        }
+        if fallback_at.is_some() && resumed_at.is_none() {
+            fastest_descent = fastest_descent.max(-t.state.vel_w_m_s.z);
+            low = low.min(t.state.pos_w_m.z);
+            if t.custom_mode == 6 << 16 {
+                resumed_at = Some(t.t_s);
+            }
+        }
+    }
+    comp.join().unwrap();
+    eprintln!(
+        "link silent 2 s: Position at {fallback_at:?} s, descent up to {fastest_descent:.3} m/s, down to {low:.3} m, OFFBOARD again at {resumed_at:?} s"
+    );
+    // ...then PX4 fell back to Position COM_OF_LOSS_T (1 s) after the last setpoint...
+    let fs = world.failsafes();
+    assert_eq!(fs.len(), 1, "{fs:?}");
+    assert_eq!(fs[0].new_mode, 3 << 16);
+    assert!(
+        fs[0].reason.contains("offboard control lost: Position"),
+        "{fs:?}"
+    );
+    let last_setpoint_s = 480.0 / 120.0 + 0.008;
+    let at = fallback_at.unwrap();
+    assert!(
+        (at - last_setpoint_s - 1.0).abs() < 0.02,
+        "fallback at {at} s"
+    );
+    // ...descended level towards the land speed (0.7 m/s; the vision stopped with the link,
+    // so no velocity hold)...
+    assert!(
+        fastest_descent > 0.4 && fastest_descent < 0.75,
+        "descent up to {fastest_descent} m/s"
+    );
+    assert!(low < 0.8 && low > 0.2, "down to {low} m");
+    // ...and was in OFFBOARD again with the first setpoint back, armed, no second failsafe;
+    // the companion flew it back to 1 m.
+    let back = resumed_at.unwrap();
+    let first_back_s = 721.0 / 120.0 + 0.008;
+    assert!(
+        back >= first_back_s - 1e-9 && back < first_back_s + 0.01,
+        "OFFBOARD again at {back} s"
+    );
+    let end = world.truth();
+    assert!(end.armed);
+    assert_eq!(end.custom_mode, 6 << 16);
+    assert!(
+        (end.state.pos_w_m.z - HOVER_Z_M).abs() < 0.05,
+        "{:?}",
+        end.state.pos_w_m
+    );
+    assert_eq!(world.failsafes().len(), 1);
 }
