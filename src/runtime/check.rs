@@ -106,14 +106,31 @@ fn autopilot(cfg: &Config, opts: &CheckOptions, clock: Arc<dyn Clock>, out: &mut
         ));
     }
     match cfg.autopilot.profile {
-        AutopilotProfile::Ardupilot => match link.check_guid_options() {
-            Ok(v) => out.push(line(
-                "GUID_OPTIONS",
-                true,
-                format!("{v}: bit 3 set, thrust is thrust"),
-            )),
-            Err(e) => out.push(line("GUID_OPTIONS", false, e.to_string())),
-        },
+        AutopilotProfile::Ardupilot => {
+            match link.check_guid_options() {
+                Ok(v) => out.push(line(
+                    "GUID_OPTIONS",
+                    true,
+                    format!("{v}: bit 3 set, thrust is thrust"),
+                )),
+                Err(e) => out.push(line("GUID_OPTIONS", false, e.to_string())),
+            }
+            // With the boost on, GUIDED_NOGPS multiplies Osprey's thrust by 1/cos(tilt).
+            match link.read_param("ATC_ANGLE_BOOST") {
+                Ok(v) => out.push(line(
+                    "ATC_ANGLE_BOOST",
+                    v == 0.0,
+                    if v == 0.0 {
+                        "0: the thrust flies as sent".to_string()
+                    } else {
+                        format!(
+                            "{v}: ArduPilot boosts the thrust by 1/cos(tilt) (6 % at 20°); set 0 (hw/ardupilot.parm)"
+                        )
+                    },
+                )),
+                Err(e) => out.push(line("ATC_ANGLE_BOOST", false, e.to_string())),
+            }
+        }
         AutopilotProfile::Px4 => match link.read_param("COM_OF_LOSS_T") {
             Ok(v) => out.push(line(
                 "COM_OF_LOSS_T",

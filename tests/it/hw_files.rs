@@ -175,6 +175,8 @@ fn ardupilot_reads_thrust_as_thrust_and_navigates_on_the_mocap() {
     );
     let timeout = get(&p, "GUID_TIMEOUT");
     assert!((0.1..=3.0).contains(&timeout), "GUID_TIMEOUT = {timeout} s");
+    // Osprey's thrust is the whole thrust: no 1/cos(tilt) boost on top.
+    assert_eq!(int(&p, "ATC_ANGLE_BOOST"), 0);
 
     assert_eq!(int(&p, "AHRS_EKF_TYPE"), 3);
     assert_eq!(int(&p, "EK3_ENABLE"), 1);

@@ -117,6 +117,14 @@ const LAND_TILT_MAX_DEG_ARDUPILOT: f64 = 20.0;
 /// Streams the emulator can send, by message id.
 const STREAMABLE: [u32; 4] = [1, 31, 32, 147];
 
+/// ArduPilot's angle boost (`AC_AttitudeControl_Multi::get_throttle_boosted`, applied to
+/// GUIDED_NOGPS thrust): `u / clamp(cos tilt, 0.1, 1)`, faded out between 60° and 90° of
+/// tilt (`clamp(10 cos tilt, 0, 1)`). ArduPilot reads the thrust as its vertical part.
+pub fn ardupilot_angle_boost(u: f64, cos_tilt: f64) -> f64 {
+    let inverted = (10.0 * cos_tilt).clamp(0.0, 1.0);
+    u * inverted / cos_tilt.clamp(0.1, 1.0)
+}
+
 /// MAVLink 2 signing on the emulator's side.
 #[derive(Debug, Clone)]
 pub struct FcSigning {
@@ -962,6 +970,17 @@ impl Emulator {
         }
     }
 
+    /// ArduPilot's angle boost on the companion's thrust (`ATC_ANGLE_BOOST`, default on;
+    /// `hw/ardupilot.parm` turns it off).
+    fn angle_boost(&self) -> bool {
+        self.cfg.personality == Personality::Ardupilot
+            && lock(&self.shared.obs)
+                .params
+                .get("ATC_ANGLE_BOOST")
+                .unwrap_or(1.0)
+                != 0.0
+    }
+
     fn interpret_thrust(&self, thrust: f32) -> ThrustCommand {
         let t = f64::from(thrust);
         match self.cfg.personality {
@@ -1417,9 +1436,17 @@ impl Emulator {
             let [w, x, y, z] = t.q.map(f64::from);
             let q = Quaternion::new(w, x, y, z);
             if q.coords.iter().all(|c| c.is_finite()) && q.norm() > 1e-3 {
+                let thrust = match self.interpret_thrust(t.thrust) {
+                    ThrustCommand::Normalised(u) if self.angle_boost() => {
+                        // Body z against the vertical: cos of the tilt (roll and pitch).
+                        let cos_tilt = (self.vehicle.attitude_ned_frd() * Vector3::z()).z;
+                        ThrustCommand::Normalised(ardupilot_angle_boost(u, cos_tilt))
+                    }
+                    other => other,
+                };
                 return VehicleCommand {
                     q_ned_frd: UnitQuaternion::from_quaternion(q),
-                    thrust: self.interpret_thrust(t.thrust),
+                    thrust,
                 };
             }
         }
@@ -1653,4 +1680,23 @@ fn cstr<const N: usize>(c: &CharArray<N>) -> String {
     let b: &[u8] = &c[..];
     let end = b.iter().position(|&x| x == 0).unwrap_or(b.len());
     String::from_utf8_lossy(b.get(..end).unwrap_or(b)).into_owned()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ardupilot_angle_boost;
+
+    #[test]
+    fn ardupilot_angle_boost_is_one_over_cos_tilt_and_fades_out_past_84_degrees() {
+        let at = |deg: f64| ardupilot_angle_boost(0.4, deg.to_radians().cos()) / 0.4;
+        assert!((at(0.0) - 1.0).abs() < 1e-12);
+        // 20°: 6.4 % more than asked.
+        assert!((at(20.0) - 1.0 / 20f64.to_radians().cos()).abs() < 1e-12);
+        assert!((at(20.0) - 1.0642).abs() < 1e-4);
+        // cos tilt 0.1 (84.26°): the largest boost, 10 ×; beyond it the fade wins.
+        assert!((ardupilot_angle_boost(0.4, 0.1) - 4.0).abs() < 1e-12);
+        assert!((ardupilot_angle_boost(0.4, 0.05) - 2.0).abs() < 1e-12);
+        assert_eq!(ardupilot_angle_boost(0.4, 0.0), 0.0);
+        assert_eq!(ardupilot_angle_boost(0.4, -0.5), 0.0);
+    }
 }

@@ -67,6 +67,8 @@ impl Params {
                 p("EK3_SRC1_YAW", 6.0, I8),
                 p("PSC_POSXY_P", 1.0, F),
                 p("PSC_VELXY_P", 2.0, F),
+                // Angle boost on GUIDED_NOGPS thrust: ArduPilot's default on.
+                p("ATC_ANGLE_BOOST", 1.0, I8),
             ],
         };
         Self { personality, list }

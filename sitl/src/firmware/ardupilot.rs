@@ -24,6 +24,12 @@
 //! spin range: `ω = ω_max (u − MOT_SPIN_MIN)/(MOT_SPIN_MAX − MOT_SPIN_MIN)`, thrust `k_F ω²`,
 //! which `MOT_THST_EXPO` = 1 linearises, so the companion's normalised thrust means the same
 //! newtons as on the emulator.
+//!
+//! Battery compensation off (`MOT_BAT_VOLT_MAX` 0, ArduPilot's default and the vehicle
+//! file's): the autotest `copter.parm` that SITL loads first sets 12.8 V against SITL's
+//! constant 12.6 V battery, which multiplies every motor output by (12.8/12.6)² = 1.032
+//! (`AP_Motors_Thrust_Linearization::update_lift_max_from_batt_voltage`) — the 2.5 % more
+//! thrust per unit measured at hover before (0.351 against the emulator's 0.360).
 
 use std::io::Write as _;
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
@@ -54,7 +60,7 @@ const SERVO_OF_ROTOR: [usize; 4] = [2, 1, 3, 0];
 /// before the vehicle's own file (`hw/ardupilot.parm`).
 fn frame_params() -> String {
     "FRAME_CLASS 1\nFRAME_TYPE 0\nMOT_THST_EXPO 1.0\nMOT_SPIN_MIN 0.15\nMOT_SPIN_MAX 0.95\n\
-     GPS1_TYPE 0\nCOMPASS_ENABLE 0\nCOMPASS_USE 0\n"
+     MOT_BAT_VOLT_MAX 0\nGPS1_TYPE 0\nCOMPASS_ENABLE 0\nCOMPASS_USE 0\n"
         .to_string()
 }
 
@@ -568,8 +574,12 @@ mod tests {
             p.contains("FRAME_CLASS 1\n") && p.contains("FRAME_TYPE 0\n"),
             "{p}"
         );
+        // Battery compensation off as on the vehicle (copter.parm, loaded first, turns it on).
+        assert!(frame_params().contains("MOT_BAT_VOLT_MAX 0\n"));
         let v = vehicle_file();
         assert!(v.contains("GUID_OPTIONS 8"), "{v}");
+        assert!(v.contains("ATC_ANGLE_BOOST 0"), "{v}");
+        assert_eq!(vehicle_file_param("ATC_ANGLE_BOOST"), Some(0.0));
         assert!(!v.contains("SERIAL2_PROTOCOL"), "{v}");
     }
 }

@@ -441,9 +441,15 @@ impl SimWorld {
             fcfg = fcfg.with_param("GUID_OPTIONS", 8.0);
         }
         // The emulated ArduPilot watches the companion's heartbeat as the vehicle file sets
-        // real ArduPilot up to (FS_GCS_ENABLE 5 with the companion as its GCS).
+        // real ArduPilot up to (FS_GCS_ENABLE 5 with the companion as its GCS), and reads
+        // the thrust without angle boost as the file says.
         if cfg.personality == Personality::Ardupilot {
-            for name in ["FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "MAV_GCS_SYSID"] {
+            for name in [
+                "FS_GCS_ENABLE",
+                "FS_GCS_TIMEOUT",
+                "MAV_GCS_SYSID",
+                "ATC_ANGLE_BOOST",
+            ] {
                 if let Some(v) = crate::firmware::ardupilot::vehicle_file_param(name) {
                     fcfg = fcfg.with_param(name, v);
                 }

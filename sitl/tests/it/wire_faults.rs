@@ -450,42 +450,50 @@ fn given_the_vehicle_occluded_for_2_s_then_tracking_invalid_frames_are_refused_a
 }
 
 #[test]
-fn given_the_mavlink_link_silent_for_2_s_then_the_autopilot_lands_and_the_companion_yields() {
+fn given_the_mavlink_link_silent_for_1_5_s_then_px4_falls_back_descends_and_resumes_offboard() {
+    // The silence ends half-way between two of the autopilot's 1 Hz heartbeats, so which one
+    // the companion hears first is not a race: PX4's COM_OF_LOSS_T (1 s) falls back to
+    // Position (COM_OBL_RC_ACT's default), which without a remote descends at the land
+    // speed; the companion's first setpoint back returns PX4 to OFFBOARD (as PX4 SITL did,
+    // 12 ms after its link returned), and the next heartbeat says OFFBOARD. The companion
+    // flies the mission on from where the dip left the vehicle. (Had a heartbeat come first
+    // it would have heard Position and yielded; PX4 SITL once touched down in a 3 s silence
+    // and was flown back up: sitl/firmware/README.md.)
     let r = fly(
         &scenario("silent", 14.0),
-        FaultSchedule::single(AT, AT + 2.0, FaultKind::LinkSilent),
+        FaultSchedule::single(AT, AT + 1.5, FaultKind::LinkSilent),
         "silent",
     );
     r.check_common();
-    // PX4's COM_OF_LOSS_T (1 s) expires inside the 2 s: the autopilot falls back to
-    // Position (COM_OBL_RC_ACT's default), which without a remote descends at the land
-    // speed. Its heartbeat reaches the companion before its first setpoint does (PX4 would be
-    // back in OFFBOARD with that setpoint, as PX4 SITL was): the companion, hearing a mode it
-    // did not ask for, stops commanding, and the fallback's descent lands the vehicle.
     assert!(
         r.f.autopilot_failsafes
             .iter()
-            .any(|x| x.contains("offboard control lost")),
+            .any(|x| x.contains("offboard control lost: Position")),
         "{:?}",
         r.f.autopilot_failsafes
     );
-    assert!(r.has("pilot_takeover"), "{:?}", r.failsafes());
+    assert_eq!(
+        r.f.autopilot_failsafes.len(),
+        1,
+        "{:?}",
+        r.f.autopilot_failsafes
+    );
+    assert!(!r.has("pilot_takeover"), "{:?}", r.failsafes());
     assert!(
         !r.has("heartbeat_lost"),
-        "2 s is under the 3 s heartbeat timeout"
+        "1.5 s is under the 3 s heartbeat timeout"
     );
-    let last = r.f.truth.last().unwrap();
-    assert!(
-        (last.pos_w_m.z - r.ground_z()).abs() < 0.05,
-        "{:?}",
-        last.pos_w_m
-    );
+    // The fallback's descent: 0.5 s of it before the link came back.
+    let hover_z = r.lowest_between(AT - 1.0, AT);
+    let dip = hover_z - r.lowest_between(AT, AT + 2.5);
+    assert!(dip > 0.1 && dip < 0.5, "dipped {dip:.3} m");
+    r.check_flew_the_mission();
     r.check_touchdown();
     r.row(
         "07",
-        "MAVLink link silent 2 s",
-        "autopilot COM_OF_LOSS_T → Position (no remote: descends at the land speed); companion hears Position, yields",
-        "landed by the autopilot's fallback, disarmed (COM_DISARM_LAND)",
+        "MAVLink link silent 1.5 s",
+        "autopilot COM_OF_LOSS_T → Position (no remote: descends at the land speed) → OFFBOARD again with the first setpoint back; companion flies on",
+        &format!("dipped {dip:.2} m, recovered; mission flown and landed"),
     );
 }
 

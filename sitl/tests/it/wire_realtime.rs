@@ -442,19 +442,29 @@ fn given_a_starved_companion_then_it_never_commands_on_old_data_without_a_guard(
     in_order.sort_by(|a, b| a.msg.t_s.total_cmp(&b.msg.t_s));
     let mut events = in_order.into_iter().peekable();
     let mut checked = 0;
+    // A stall between the tick's checks and its send (a 1 % quota can deschedule the thread
+    // anywhere) ages the data after the checks passed; the stall guard names that setpoint
+    // ("the autopilot flew a setpoint from data that old") and counts it towards its LAND.
+    let mut stall_at = f64::NEG_INFINITY;
     for t in &r.log.timing {
         while let Some(e) = events.next_if(|e| e.msg.t_s <= t.msg.t_s) {
             if e.msg.name == "guard.mocap" {
                 guard_fired = !e.msg.message.contains("fresh") && !e.msg.message.contains("back");
             }
+            if e.msg.name == "guard.loop_stall" && e.msg.message.contains("stalled") {
+                stall_at = e.msg.t_s;
+            }
         }
+        let stall_named_it = t.msg.t_s - stall_at < 1.0 / r.rate_hz;
         let (Some(age_ms), Some(frame)) = (t.msg.mocap_age_ms, t.msg.frame) else {
             continue;
         };
         let truth_ms = (t.msg.t_s - f64::from(frame) / r.rate_hz) * 1e3;
         checked += 1;
         assert!(
-            guard_fired || (age_ms <= stale_ms && truth_ms <= stale_ms + 1e3 / r.rate_hz),
+            guard_fired
+                || stall_named_it
+                || (age_ms <= stale_ms && truth_ms <= stale_ms + 1e3 / r.rate_hz),
             "setpoint at {:.3} s from data {age_ms:.1} ms old (world: {truth_ms:.1} ms) with no \
              mocap guard fired: {}; events to 0.5 s after: {:?}",
             t.msg.t_s,
