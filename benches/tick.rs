@@ -49,6 +49,7 @@ fn inputs(k: u64) -> (Stamp, TickInputs) {
         target: None,
         autopilot: AutopilotInput {
             heartbeat_last: Some(now),
+            stream_hole_s: None,
             state: None,
             in_companion_mode: true,
         },

@@ -539,6 +539,12 @@ pub const FIELDS: &[Field] = &[
         "No autopilot HEARTBEAT for this long: link lost (LAND is sent once it is back).",
     ),
     f(
+        "guards.link_quiet_ms",
+        "ms",
+        AboveTo(0.0, 60_000.0),
+        "Nothing from the autopilot for this long while in Osprey's mode (at most PX4's COM_OF_LOSS_T, once read): it has taken its own offboard-loss failsafe; LAND once the link is back, no resume.",
+    ),
+    f(
         "guards.geofence_min_m",
         "m",
         Range(-1000.0, 1000.0),

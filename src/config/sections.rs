@@ -656,6 +656,10 @@ pub struct GuardsConfig {
     pub stale_descent_m_s: f64,
     /// No autopilot HEARTBEAT for this long: the link is lost (LAND once it is back).
     pub heartbeat_timeout_ms: f64,
+    /// Nothing at all from the autopilot for this long while it flies in Osprey's mode (at
+    /// most PX4's `COM_OF_LOSS_T`, as read): it has taken its own offboard-loss failsafe;
+    /// LAND once the link is back, no resume.
+    pub link_quiet_ms: f64,
     /// Geofence box corners in the world frame (z up); leaving it lands.
     pub geofence_min_m: [f64; 3],
     pub geofence_max_m: [f64; 3],
@@ -697,6 +701,9 @@ impl Default for GuardsConfig {
             stale_descent_m_s: 0.3,
             // MAVLink's usual link-loss time for a 1 Hz heartbeat (as the MAVLink link's).
             heartbeat_timeout_ms: 3000.0,
+            // PX4's default COM_OF_LOSS_T; the vehicle files set 0.5 s (PX4 COM_OF_LOSS_T,
+            // ArduPilot GUID_TIMEOUT), and PX4's value, once read, lowers it.
+            link_quiet_ms: 1000.0,
             geofence_min_m: [-4.0, -4.0, -0.5],
             geofence_max_m: [4.0, 4.0, 3.0],
             setpoint_tilt_max_rad: 0.6,

@@ -7,6 +7,7 @@
 //! |---|---|---|
 //! | [`mocap::MocapGuard`] | vehicle mocap older than `mocap_stale_ms` / `mocap_lost_ms` | level + descend, then LAND |
 //! | [`heartbeat::HeartbeatGuard`] | no autopilot HEARTBEAT for `heartbeat_timeout_ms` | LAND (sent once the link is back) |
+//! | [`link_quiet::LinkQuietGuard`] | nothing from the autopilot, in Osprey's mode, for `link_quiet_ms` (at most PX4's `COM_OF_LOSS_T`): it has failsafed by itself | LAND (sent once the link is back; no resume) |
 //! | [`geofence::GeofenceGuard`] | position outside the box (or not finite) | LAND |
 //! | [`tilt::TiltGuard`] | measured tilt > `tilt_max_rad` for `tilt_time_ms` | LAND |
 //! | [`tilt::SetpointTiltLimit`] | setpoint tilt > `setpoint_tilt_max_rad` | clamp (event on start/stop) |
@@ -24,6 +25,7 @@
 pub mod finite;
 pub mod geofence;
 pub mod heartbeat;
+pub mod link_quiet;
 pub mod mass;
 pub mod mocap;
 pub mod policy;
@@ -54,6 +56,7 @@ pub enum GuardId {
     Policy,
     MassPinned,
     LoopStall,
+    LinkQuiet,
 }
 
 impl GuardId {
@@ -71,6 +74,7 @@ impl GuardId {
             GuardId::Policy => "guard.policy",
             GuardId::MassPinned => "guard.mass_pinned",
             GuardId::LoopStall => "guard.loop_stall",
+            GuardId::LinkQuiet => "guard.link_quiet",
         }
     }
 }
@@ -239,6 +243,10 @@ pub struct GuardInputs {
     pub mocap_last: Option<Stamp>,
     /// Receipt time of the newest autopilot HEARTBEAT.
     pub heartbeat_last: Option<Stamp>,
+    /// A hole in the autopilot's attitude stream heard of this tick, s of its clock.
+    pub stream_hole_s: Option<f64>,
+    /// The autopilot was, when last heard, in Osprey's mode.
+    pub in_companion_mode: bool,
     pub pos_w_m: Vector3<f64>,
     /// Measured attitude, body FLU → world.
     pub att_w_flu: UnitQuaternion<f64>,
@@ -273,6 +281,7 @@ pub struct Decision {
 pub struct Guards {
     pub mocap: mocap::MocapGuard,
     pub heartbeat: heartbeat::HeartbeatGuard,
+    pub link_quiet: link_quiet::LinkQuietGuard,
     pub geofence: geofence::GeofenceGuard,
     pub tilt: tilt::TiltGuard,
     pub setpoint_tilt: tilt::SetpointTiltLimit,
@@ -293,6 +302,7 @@ impl Guards {
         Self {
             mocap: mocap::MocapGuard::new(g, start),
             heartbeat: heartbeat::HeartbeatGuard::new(g, start),
+            link_quiet: link_quiet::LinkQuietGuard::new(g),
             geofence: geofence::GeofenceGuard::new(g),
             tilt: tilt::TiltGuard::new(g),
             setpoint_tilt: tilt::SetpointTiltLimit::new(g),
@@ -323,6 +333,11 @@ impl Guards {
         take(self.stall.update(now), events);
         take(self.mocap.update(now, input.mocap_last), events);
         take(self.heartbeat.update(now, input.heartbeat_last), events);
+        take(
+            self.link_quiet
+                .update(now, input.stream_hole_s, input.in_companion_mode),
+            events,
+        );
         take(self.geofence.update(now, &input.pos_w_m), events);
         take(self.tilt.update(now, &input.att_w_flu), events);
         let fin = self
@@ -378,6 +393,8 @@ mod tests {
         GuardInputs {
             mocap_last: Some(t(now - 0.008)),
             heartbeat_last: Some(t(now - 0.3)),
+            stream_hole_s: None,
+            in_companion_mode: true,
             pos_w_m: Vector3::new(0.0, 0.0, 1.0),
             att_w_flu: UnitQuaternion::identity(),
             mass_est_kg: 1.6,

@@ -344,6 +344,7 @@ task = "reach"
                 target: Some(target),
                 autopilot: AutopilotInput {
                     heartbeat_last: Some(now),
+                    stream_hole_s: None,
                     state: None,
                     in_companion_mode: true,
                 },

@@ -499,6 +499,8 @@ fn control_loop(
     // The arm thread reads once on its own before the first tick.
     let mut arm_requested = u64::from(opts.use_arm);
     let mut heartbeat_last: Option<Stamp> = None;
+    let mut holes_seen = 0u64;
+    let mut quiet_limited = false;
     let mut link_events = link.event_cursor();
     let mut log_failed = false;
     let mut compute_kept = Decimator::default();
@@ -685,6 +687,15 @@ fn control_loop(
             Stamp::from_secs_f64((now.as_secs_f64() - at.elapsed().as_secs_f64()).max(0.0))
         });
         let heartbeat_seen_at = heartbeat_last.max(hb_wall);
+        // A hole in the autopilot's attitude stream, on its own clock (time_boot_ms): neither
+        // clock here can tell a silent link from a receive thread that was descheduled.
+        let stream_hole_s = (st.stream_holes != holes_seen).then_some(st.stream_hole_last_s);
+        holes_seen = st.stream_holes;
+        // PX4's COM_OF_LOSS_T, once the link has read it, bounds the link-quiet window.
+        if !quiet_limited && let Some(loss) = link.offboard_loss_timeout_s() {
+            quiet_limited = true;
+            companion.limit_link_quiet_s(loss);
+        }
         let kind = st.mode.map(|m| m.kind());
         let att = link
             .telemetry()
@@ -753,6 +764,7 @@ fn control_loop(
             target,
             autopilot: AutopilotInput {
                 heartbeat_last: heartbeat_seen_at,
+                stream_hole_s,
                 state: ap_state,
                 in_companion_mode: in_mode,
             },

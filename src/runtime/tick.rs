@@ -56,6 +56,8 @@ const BLIND_THRUST_CUT: f64 = 0.05;
 pub struct AutopilotInput {
     /// Receipt time of the newest HEARTBEAT.
     pub heartbeat_last: Option<Stamp>,
+    /// A hole in the autopilot's attitude stream heard of this tick, s of its clock.
+    pub stream_hole_s: Option<f64>,
     /// Attitude, mode and arming state, once heard.
     pub state: Option<AutopilotState>,
     /// The autopilot is in the mode Osprey flies it in (OFFBOARD / GUIDED_NOGPS) or in the
@@ -291,6 +293,12 @@ impl Companion {
         self.thrust.normalised(m * GRAVITY_M_S2)
     }
 
+    /// The autopilot's own offboard-loss timeout (PX4 `COM_OF_LOSS_T`, once read): the
+    /// link-quiet guard's window is never longer.
+    pub fn limit_link_quiet_s(&mut self, timeout_s: f64) {
+        self.guards.link_quiet.limit_to_s(timeout_s);
+    }
+
     /// Ask for LAND from outside the guards (operator Ctrl-C / SIGTERM, mission end).
     pub fn request_land(&mut self) {
         self.land = true;
@@ -386,6 +394,8 @@ impl Companion {
         let ginp = GuardInputs {
             mocap_last: self.mocap_last,
             heartbeat_last: inp.autopilot.heartbeat_last,
+            stream_hole_s: inp.autopilot.stream_hole_s,
+            in_companion_mode: inp.autopilot.in_companion_mode,
             pos_w_m: pos,
             att_w_flu: att_meas,
             mass_est_kg: mass,
@@ -642,6 +652,7 @@ pub fn failsafe_name(e: &GuardEvent) -> Option<&'static str> {
         // A single stall is a warning (a host pause), not a failsafe; the LAND is.
         (GuardId::LoopStall, EventKind::Warning) => return None,
         (GuardId::LoopStall, _) => "loop_stall",
+        (GuardId::LinkQuiet, _) => "link_quiet",
     })
 }
 
@@ -671,6 +682,7 @@ mod tests {
             target: None,
             autopilot: AutopilotInput {
                 heartbeat_last: Some(Stamp::from_secs_f64(t)),
+                stream_hole_s: None,
                 state: None,
                 in_companion_mode: true,
             },

@@ -480,17 +480,20 @@ pub fn run(
             }
             let sp = traj.sample(t).setpoint();
             let s = plant.state();
+            let link_last = if within(faults.heartbeat_blackout_s, t) {
+                faults
+                    .heartbeat_blackout_s
+                    .map(|(a, _)| Stamp::from_secs_f64(a))
+            } else {
+                Some(now)
+            };
             let inputs = TickInputs {
                 mocap: (!blackout).then_some(sample),
                 target: None,
                 autopilot: AutopilotInput {
-                    heartbeat_last: if within(faults.heartbeat_blackout_s, t) {
-                        faults
-                            .heartbeat_blackout_s
-                            .map(|(a, _)| Stamp::from_secs_f64(a))
-                    } else {
-                        Some(now)
-                    },
+                    heartbeat_last: link_last,
+                    // The fast SITL has no attitude stream to find a hole in.
+                    stream_hole_s: None,
                     state: Some(fast_autopilot_state(&s.att_bw, pilot)),
                     in_companion_mode: !pilot,
                 },

@@ -191,6 +191,23 @@ fn link_lost_once(fw: Fw) {
         return;
     };
     r.check_down();
+    // 3 s is longer than either firmware's loss timeout: the companion finds the hole in
+    // the autopilot's stream and lands instead of resuming. PX4 had touched down in its
+    // Position fallback; before this guard the resumed setpoints flew it back up.
+    assert!(r.has("link_quiet"), "{:?}", r.f.report.failsafes);
+    let td = r.f.touchdown.expect("a touchdown");
+    let after =
+        r.f.truth
+            .iter()
+            .filter(|t| t.t_s > td.time_s + 0.5)
+            .map(|t| t.pos_w_m.z)
+            .fold(f64::MIN, f64::max);
+    assert!(
+        after < r.ground_z() + 0.1,
+        "flown back up after the touchdown at {:.2} s: {after:.3} m (ground {:.3})",
+        td.time_s,
+        r.ground_z()
+    );
 }
 
 #[test]

@@ -450,15 +450,15 @@ fn given_the_vehicle_occluded_for_2_s_then_tracking_invalid_frames_are_refused_a
 }
 
 #[test]
-fn given_the_mavlink_link_silent_for_1_5_s_then_px4_falls_back_descends_and_resumes_offboard() {
-    // The silence ends half-way between two of the autopilot's 1 Hz heartbeats, so which one
-    // the companion hears first is not a race: PX4's COM_OF_LOSS_T (1 s) falls back to
-    // Position (COM_OBL_RC_ACT's default), which without a remote descends at the land
-    // speed; the companion's first setpoint back returns PX4 to OFFBOARD (as PX4 SITL did,
-    // 12 ms after its link returned), and the next heartbeat says OFFBOARD. The companion
-    // flies the mission on from where the dip left the vehicle. (Had a heartbeat come first
-    // it would have heard Position and yielded; PX4 SITL once touched down in a 3 s silence
-    // and was flown back up: sitl/firmware/README.md.)
+fn given_the_mavlink_link_silent_for_1_5_s_then_px4_falls_back_and_the_companion_lands_instead_of_resuming()
+ {
+    // PX4's COM_OF_LOSS_T (1 s) falls back to Position (COM_OBL_RC_ACT's default), which
+    // without a remote descends at the land speed, and would return to OFFBOARD with the
+    // companion's first setpoint back (PX4 SITL did, and flew a vehicle that had touched
+    // down back up). The companion finds the 1.5 s hole in the autopilot's attitude stream
+    // (its time_boot_ms) with the first frame back, longer than COM_OF_LOSS_T: the autopilot
+    // has taken its own failsafe, so it lands instead of resuming. (The silence ends between
+    // two 1 Hz heartbeats, so no heartbeat races the first setpoint.)
     let r = fly(
         &scenario("silent", 14.0),
         FaultSchedule::single(AT, AT + 1.5, FaultKind::LinkSilent),
@@ -478,22 +478,33 @@ fn given_the_mavlink_link_silent_for_1_5_s_then_px4_falls_back_descends_and_resu
         "{:?}",
         r.f.autopilot_failsafes
     );
+    assert!(r.has("link_quiet"), "{:?}", r.failsafes());
+    assert!(
+        r.logged("guard.link_quiet", "1.5"),
+        "no hole of 1.5 s in the log"
+    );
     assert!(!r.has("pilot_takeover"), "{:?}", r.failsafes());
     assert!(
         !r.has("heartbeat_lost"),
         "1.5 s is under the 3 s heartbeat timeout"
     );
-    // The fallback's descent: 0.5 s of it before the link came back.
+    assert!(r.logged("mission", "guard latched LAND"));
+    // The LAND went out when the link came back, not a mission end.
+    assert!(!r.logged("mission", "mission complete"));
+    // The fallback's descent before the link came back: 0.5 s of it.
     let hover_z = r.lowest_between(AT - 1.0, AT);
-    let dip = hover_z - r.lowest_between(AT, AT + 2.5);
-    assert!(dip > 0.1 && dip < 0.5, "dipped {dip:.3} m");
-    r.check_flew_the_mission();
+    let dip = hover_z - r.lowest_between(AT, AT + 1.5);
+    assert!(
+        dip > 0.1 && dip < 0.5,
+        "dipped {dip:.3} m before the link returned"
+    );
+    r.check_landed();
     r.check_touchdown();
     r.row(
         "07",
         "MAVLink link silent 1.5 s",
-        "autopilot COM_OF_LOSS_T → Position (no remote: descends at the land speed) → OFFBOARD again with the first setpoint back; companion flies on",
-        &format!("dipped {dip:.2} m, recovered; mission flown and landed"),
+        "autopilot COM_OF_LOSS_T → Position (no remote: descends); companion: a 1.5 s hole in the autopilot's stream > COM_OF_LOSS_T → LAND, no resume",
+        &format!("dipped {dip:.2} m in the silence; landed by the autopilot's LAND, disarmed"),
     );
 }
 

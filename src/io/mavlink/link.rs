@@ -1149,6 +1149,7 @@ fn handle(
             );
         }
         MavMessage::ATTITUDE_QUATERNION(a) => {
+            st.status.on_attitude_time(a.time_boot_ms);
             let q = Quaternion::new(
                 f64::from(a.q1),
                 f64::from(a.q2),

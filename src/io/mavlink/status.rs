@@ -24,11 +24,37 @@ pub struct AutopilotStatus {
     pub system_status: Option<MavState>,
     pub last_heartbeat: Option<Instant>,
     pub heartbeats: u64,
+    /// ATTITUDE_QUATERNION's `time_boot_ms` of the newest one received.
+    pub attitude_boot_ms: Option<u32>,
+    /// Holes in the autopilot's attitude stream longer than [`STREAM_HOLE_S`], in the
+    /// autopilot's own clock (consecutive `time_boot_ms`): nothing it sent in that time got
+    /// through. Counted, and the newest one's length, s.
+    pub stream_holes: u64,
+    pub stream_hole_last_s: f64,
     /// No heartbeat for longer than the link's heartbeat timeout.
     pub lost: bool,
 }
 
+/// A gap this long between two consecutive ATTITUDE_QUATERNION `time_boot_ms` (streamed at
+/// 50 Hz: ten lost) counts as a hole in the stream.
+pub const STREAM_HOLE_S: f64 = 0.2;
+
 impl AutopilotStatus {
+    /// An ATTITUDE_QUATERNION's `time_boot_ms`: counts a hole in the stream. A clock that
+    /// went back (the autopilot rebooted) starts afresh.
+    pub fn on_attitude_time(&mut self, time_boot_ms: u32) {
+        if let Some(prev) = self.attitude_boot_ms
+            && time_boot_ms > prev
+        {
+            let gap_s = f64::from(time_boot_ms - prev) * 1e-3;
+            if gap_s > STREAM_HOLE_S {
+                self.stream_holes += 1;
+                self.stream_hole_last_s = gap_s;
+            }
+        }
+        self.attitude_boot_ms = Some(time_boot_ms);
+    }
+
     pub fn new(sysid: u8, compid: u8) -> Self {
         Self {
             sysid,
@@ -40,6 +66,9 @@ impl AutopilotStatus {
             system_status: None,
             last_heartbeat: None,
             heartbeats: 0,
+            attitude_boot_ms: None,
+            stream_holes: 0,
+            stream_hole_last_s: 0.0,
             lost: false,
         }
     }
@@ -194,4 +223,28 @@ pub struct Telemetry {
     pub local_position: Option<LocalPositionReport>,
     pub battery_v: Option<f64>,
     pub battery_remaining_pct: Option<i8>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_hole_in_the_attitude_times_is_counted_and_a_reboot_is_not() {
+        let mut s = AutopilotStatus::new(1, 1);
+        for ms in (0..1000).step_by(20) {
+            s.on_attitude_time(ms);
+        }
+        assert_eq!(s.stream_holes, 0);
+        // 1.5 s of nothing: the first frame after says so, in the autopilot's time.
+        s.on_attitude_time(980 + 1500);
+        assert_eq!(s.stream_holes, 1);
+        assert!((s.stream_hole_last_s - 1.5).abs() < 1e-9);
+        // A gap of exactly the threshold is not a hole; an autopilot that rebooted starts
+        // afresh.
+        s.on_attitude_time(2480 + 200);
+        s.on_attitude_time(5);
+        s.on_attitude_time(25);
+        assert_eq!(s.stream_holes, 1);
+    }
 }
