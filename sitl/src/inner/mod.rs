@@ -12,6 +12,10 @@
 //!   (`inertia_kg_m2`: the autopilot's tuning, not the plant's truth). [`px4_params`] maps
 //!   PX4's parameters into them through PX4's control allocation for the vehicle's rotors;
 //!   [`InnerConfig::for_vehicle`] flies PX4 main's defaults, as the firmware does.
+//! * **ArduPilot**: Copter's attitude controller with its default parameters
+//!   ([`ardupilot_att`]: input shaping, sqrt-controller angle P with rate feedforward, rate
+//!   PID in normalised output on the filtered gyro), its output times the mixer's torque
+//!   authority — what the emulated ArduPilot flies.
 //! * **Adaptive**: the paper's attitude law (`osprey::control::attitude::AttitudeLaw`, eqs.
 //!   21–22, 24–26, 28–29, 31) outputs body torques directly — the "torque path" that the
 //!   Pixhawk cannot offer but an emulated autopilot can (DESIGN.md, "Pixhawk path").
@@ -27,6 +31,7 @@
 //!
 //! Pure: no I/O, no clock; `step(setpoint, measured, dt) -> motor commands`.
 
+pub mod ardupilot_att;
 pub mod attitude_p;
 pub mod mixer;
 pub mod px4_params;
@@ -46,6 +51,8 @@ pub enum AttitudePath {
     /// PX4's quaternion P → rate PID.
     #[default]
     Px4,
+    /// ArduPilot Copter's shaped attitude target → sqrt-controller angle P → rate PID.
+    Ardupilot,
     /// The paper's adaptive/robust attitude law (torque out).
     Adaptive,
 }
@@ -54,6 +61,7 @@ impl AttitudePath {
     pub fn name(self) -> &'static str {
         match self {
             AttitudePath::Px4 => "px4",
+            AttitudePath::Ardupilot => "ardupilot",
             AttitudePath::Adaptive => "adaptive",
         }
     }
@@ -93,6 +101,8 @@ pub struct InnerConfig {
     pub idle_speed_rad_s: f64,
     /// Gains of the adaptive path (the paper's Sec. IV-A1 set by default).
     pub adaptive: AttitudeGains,
+    /// Parameters of the ArduPilot path (Copter's defaults).
+    pub ardupilot: ardupilot_att::ArdupilotGains,
 }
 
 impl Default for InnerConfig {
@@ -123,6 +133,7 @@ impl Default for InnerConfig {
             thrust_curve: 0.0,
             idle_speed_rad_s: 100.0,
             adaptive: AttitudeGains::default(),
+            ardupilot: ardupilot_att::ArdupilotGains::default(),
         }
     }
 }
@@ -203,6 +214,7 @@ pub struct InnerLoop {
     thrust: ThrustModel,
     mixer: Mixer,
     law: Option<AttitudeLaw>,
+    ardupilot: Option<ardupilot_att::ArdupilotAttitude>,
     period_s: f64,
     i_limit: Vector3<f64>,
     phase_s: f64,
@@ -249,9 +261,11 @@ impl InnerLoop {
         let thrust = ThrustModel::new(cfg.thrust_full_scale_n, cfg.thrust_curve)
             .ok_or_else(|| bad("thrust model"))?;
         let law = match cfg.path {
-            AttitudePath::Px4 => None,
+            AttitudePath::Px4 | AttitudePath::Ardupilot => None,
             AttitudePath::Adaptive => Some(AttitudeLaw::new(&cfg.adaptive)?),
         };
+        let ardupilot = (cfg.path == AttitudePath::Ardupilot)
+            .then(|| ardupilot_att::ArdupilotAttitude::new(cfg.ardupilot.clone()));
         let mixer = Mixer::new(rotors, cfg.idle_speed_rad_s);
         // The integrator's limit in rad/s²: the fraction of the axis's torque authority
         // (one rotor pair from zero to full: d·F_max in roll/pitch, 2c·F_max in yaw) over J.
@@ -265,6 +279,7 @@ impl InnerLoop {
             thrust,
             mixer,
             law,
+            ardupilot,
             phase_s: f64::INFINITY,
             since_update_s: 0.0,
             integ: Vector3::zeros(),
@@ -316,6 +331,9 @@ impl InnerLoop {
         self.phase_s = f64::INFINITY;
         if let Some(l) = self.law.as_mut() {
             l.reset();
+        }
+        if let Some(a) = self.ardupilot.as_mut() {
+            a.reset();
         }
     }
 
@@ -382,13 +400,25 @@ impl InnerLoop {
         }
         let thrust_n = self.thrust.thrust_n(sp.thrust_norm);
         let inertia = v3(self.cfg.inertia_kg_m2);
-        let (torque_req, rate_sp) = match self.law.as_mut() {
-            Some(law) => {
+        let limited = self.last_mix.map(|m| m.axis_limited).unwrap_or([false; 3]);
+        let authority = self.mixer.torque_authority_n_m();
+        let (torque_req, rate_sp) = match (self.law.as_mut(), self.ardupilot.as_mut()) {
+            (_, Some(ap)) => {
+                let (out, rate_sp) = ap.update(
+                    &meas.att_w_flu,
+                    &meas.rate_b_rad_s,
+                    &sp.att_w_flu,
+                    dt_s,
+                    limited,
+                );
+                (out.component_mul(&authority), rate_sp)
+            }
+            (Some(law), None) => {
                 let asp = AttitudeSetpoint::hold(&sp.att_w_flu);
                 let out = law.update(&meas.att_w_flu, &meas.rate_b_rad_s, &asp, dt_s)?;
                 (out.torque_b_n_m, Vector3::zeros())
             }
-            None => {
+            (None, None) => {
                 let rate_sp = attitude_p::rate_setpoint(
                     &meas.att_w_flu,
                     &sp.att_w_flu,

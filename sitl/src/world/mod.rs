@@ -411,6 +411,13 @@ impl SimWorld {
         // The autopilot flying the plant on the simulated clock.
         let mut vcfg = PlantVehicleConfig::for_plant(&plant);
         vcfg.inner.path = sc.autopilot.attitude;
+        // The firmware's own cascade is the personality's: ArduPilot's attitude controller
+        // for the ArduPilot personality (`inner::ardupilot_att`).
+        if cfg.personality == Personality::Ardupilot
+            && vcfg.inner.path == crate::inner::AttitudePath::Px4
+        {
+            vcfg.inner.path = crate::inner::AttitudePath::Ardupilot;
+        }
         vcfg.step_s = 1.0 / sc.plant_rate_hz;
         vcfg.gyro_sigma_rad_s = sc.autopilot.gyro_sigma_rad_s;
         vcfg.seed = seed;

@@ -17,8 +17,20 @@
 //! PX4's control allocation) must reproduce it. Osprey's earlier tune (attitude P 8, its own
 //! rate gains) gave −13.9° / +3.4° / −0.6° / +0.5° and 0.25 m: it answered the pick in a
 //! second and hid the swing every firmware showed.
+//!
+//! The same case against ArduPilot SITL (Copter 90700977, its default attitude parameters,
+//! battery compensation and angle boost off), 2026-12-22: ArduPilot swings harder and
+//! longer, and the emulated ArduPilot (`inner::ardupilot_att`) must follow it; flying PX4's
+//! loop instead it gave +14.8° / −21.8° / +22.4° and 0.53 m.
+//!
+//! | extreme | window (s) | ArduPilot SITL: t (s), value |
+//! |---|---|---|
+//! | pitch max | 10.9–11.6 | 11.200, +20.68° |
+//! | pitch min | 12.0–12.9 | 12.541, −24.60° |
+//! | pitch max | 12.8–13.4 | 13.108, +33.80° |
+//! | x max | 11.0–13.0 | 12.225, 1.084 m |
 
-use osprey::config::Config;
+use osprey::config::{AutopilotProfile, Config};
 use osprey_sitl::tune::{Case, Figure};
 use osprey_sitl::wire::{self, WireOptions};
 
@@ -31,14 +43,48 @@ const PITCH_DEG: [(f64, f64, bool, f64, f64); 4] = [
 ];
 const X_MAX: (f64, f64, f64, f64) = (11.0, 12.5, 11.883, 0.527);
 
+/// ArduPilot SITL's, as above.
+const PITCH_DEG_ARDUPILOT: [(f64, f64, bool, f64, f64); 3] = [
+    (10.9, 11.6, true, 11.2, 20.68),
+    (12.0, 12.9, false, 12.541, -24.60),
+    (12.8, 13.4, true, 13.108, 33.80),
+];
+const X_MAX_ARDUPILOT: (f64, f64, f64, f64) = (11.0, 13.0, 12.225, 1.084);
+
 #[test]
 fn given_a_pick_at_full_reach_then_the_emulated_px4_swings_as_px4_sitl_did() {
+    swings_as_the_firmware(AutopilotProfile::Px4, &PITCH_DEG, X_MAX, (2.0, 0.1, 0.04));
+}
+
+#[test]
+fn given_a_pick_at_full_reach_then_the_emulated_ardupilot_swings_as_ardupilot_sitl_did() {
+    swings_as_the_firmware(
+        AutopilotProfile::Ardupilot,
+        &PITCH_DEG_ARDUPILOT,
+        X_MAX_ARDUPILOT,
+        (2.5, 0.05, 0.05),
+    );
+}
+
+/// Fly the case on the emulated `profile`; each pitch extreme within `tol.0` degrees and
+/// `tol.1` s of the firmware's, the throw within `tol.2` m and `tol.1` s.
+fn swings_as_the_firmware(
+    profile: AutopilotProfile,
+    pitch_deg: &[(f64, f64, bool, f64, f64)],
+    x_max: (f64, f64, f64, f64),
+    tol: (f64, f64, f64),
+) {
     let case = Case::new(Figure::HoverReach, 0.5, 1, 30.0).unwrap();
-    let dir = std::env::temp_dir().join(format!("osprey-inner-fidelity-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!(
+        "osprey-inner-fidelity-{profile:?}-{}",
+        std::process::id()
+    ));
     let _ = std::fs::remove_dir_all(&dir);
+    let mut cfg = Config::default();
+    cfg.autopilot.profile = profile;
     let f = wire::run(
         &case.scenario,
-        &Config::default(),
+        &cfg,
         &WireOptions {
             log_dir: dir.clone(),
             ..WireOptions::default()
@@ -66,30 +112,32 @@ fn given_a_pick_at_full_reach_then_the_emulated_px4_swings_as_px4_sitl_did() {
         let r = best.expect("truth rows in the window");
         (r.0, v(r))
     };
-    for (a, b, max, t_ref, v_ref) in PITCH_DEG {
+    for &(a, b, max, t_ref, v_ref) in pitch_deg {
         let (t, v) = extreme(a, b, max, 1);
         eprintln!(
-            "pitch {} in [{a}, {b}] s: {v:.2}° at {t:.3} s (PX4 SITL {v_ref}° at {t_ref} s)",
+            "{profile:?}: pitch {} in [{a}, {b}] s: {v:.2}° at {t:.3} s (firmware {v_ref}° at {t_ref} s)",
             if max { "max" } else { "min" }
         );
         assert!(
-            (v - v_ref).abs() <= 2.0,
-            "pitch extreme {v:.2}° vs PX4 SITL's {v_ref}°"
+            (v - v_ref).abs() <= tol.0,
+            "pitch extreme {v:.2}° vs the firmware's {v_ref}°"
         );
         assert!(
-            (t - t_ref).abs() <= 0.1,
-            "at {t:.3} s vs PX4 SITL's {t_ref} s"
+            (t - t_ref).abs() <= tol.1,
+            "at {t:.3} s vs the firmware's {t_ref} s"
         );
     }
-    let (a, b, t_ref, x_ref) = X_MAX;
+    let (a, b, t_ref, x_ref) = x_max;
     let (t, x) = extreme(a, b, true, 2);
-    eprintln!("x max in [{a}, {b}] s: {x:.3} m at {t:.3} s (PX4 SITL {x_ref} m at {t_ref} s)");
-    assert!(
-        (x - x_ref).abs() <= 0.04,
-        "thrown {x:.3} m vs PX4 SITL's {x_ref} m"
+    eprintln!(
+        "{profile:?}: x max in [{a}, {b}] s: {x:.3} m at {t:.3} s (firmware {x_ref} m at {t_ref} s)"
     );
     assert!(
-        (t - t_ref).abs() <= 0.1,
-        "at {t:.3} s vs PX4 SITL's {t_ref} s"
+        (x - x_ref).abs() <= tol.2,
+        "thrown {x:.3} m vs the firmware's {x_ref} m"
+    );
+    assert!(
+        (t - t_ref).abs() <= tol.1,
+        "at {t:.3} s vs the firmware's {t_ref} s"
     );
 }

@@ -22,9 +22,11 @@ fn log_dir(name: &str) -> PathBuf {
 }
 
 /// Whether the wider bounds also cost less: they do where the inner loop holds the vehicle
-/// level through the pick (the emulator, PX4). Real ArduPilot does not (measured: the pick
+/// level through the pick (PX4, real and emulated). ArduPilot does not (measured: the pick
 /// at reach throws the vehicle ≈ 1 m sideways, m̂ swings 1.9–2.6 kg and touches 2.6, and the
-/// paper's bound, by clamping that swing, costs less: 67.7 vs 78.7).
+/// paper's bound, by clamping that swing, costs less: 67.7 vs 78.7), and neither does the
+/// emulated ArduPilot since it flies ArduPilot's attitude loop (84.5 vs 96.2; with PX4's loop
+/// it had the wider bounds cheaper).
 #[derive(Clone, Copy, PartialEq)]
 enum Wider {
     Cheaper,
@@ -102,13 +104,13 @@ fn pinning_on(
 }
 
 #[test]
-fn given_the_emulated_ardupilot_when_tuned_on_the_wire_then_the_paper_bounds_pin_and_wider_ones_do_not()
+fn given_the_emulated_ardupilot_when_tuned_on_the_wire_then_the_paper_bounds_pin_and_wider_ones_pin_less()
  {
     pinning_on(
         "emulated-ardupilot",
         Some(Personality::Ardupilot),
         None,
-        Wider::Cheaper,
+        Wider::NotCompared,
     );
 }
 
