@@ -11,7 +11,7 @@
 //! |---|---|---|
 //! | modes | DO_SET_MODE / SET_MODE custom mode, main<<16 \| sub<<24 | DO_SET_MODE / SET_MODE, mode number |
 //! | external mode | OFFBOARD (6); refused unless setpoints arrive at ≥ 2 Hz | GUIDED_NOGPS (20) |
-//! | loss of setpoints | after COM_OF_LOSS_T → the mode of COM_OBL_RC_ACT (default Position; without a remote: zero horizontal velocity, descend at the land speed), OFFBOARD again when setpoints return (`px4_failsafe`) | after GUID_TIMEOUT → level, LAND |
+//! | loss of setpoints | after COM_OF_LOSS_T → the mode of COM_OBL_RC_ACT (default Position; without a remote: zero horizontal velocity, descend at the land speed), OFFBOARD again when setpoints return (`px4_failsafe`) | after GUID_TIMEOUT → level, hold altitude, stay in GUIDED_NOGPS until setpoints return (`mode_guided.cpp`); LAND only from the GCS failsafe |
 //! | loss of the GCS heartbeat | — (PX4 only warns about a lost mission computer) | with FS_GCS_ENABLE ≠ 0: FS_GCS_TIMEOUT after the last HEARTBEAT from system MAV_GCS_SYSID (once one was seen) → "GCS Failsafe", LAND if armed, arming refused until it clears |
 //! | landing mode | holds the entry position (MPC_XY_P, MPC_XY_VEL_P_ACC, MPC_TILTMAX_LND) | holds it (PSC_POSXY_P, PSC_VELXY_P, 20° lean) |
 //! | thrust | normalised 0..1 | normalised only with GUID_OPTIONS bit 3, else climb rate |
@@ -28,11 +28,8 @@
 //! The landing mode holds position only while the vision pose is fresh (the estimator's
 //! only position source under mocap); without it, or entered without it, it descends level.
 //!
-//! Deliberate differences from the real firmware, for testability: the failsafe LAND of the
-//! ArduPilot personality is a mode change (real ArduPilot levels and holds altitude in
-//! GUIDED_NOGPS after GUID_TIMEOUT and stays in the mode; switching to LAND makes the
-//! descent visible to the companion); a heartbeat goes out at once on every mode or arming
-//! change.
+//! Deliberate difference from the real firmware, for testability: a heartbeat goes out at
+//! once on every mode or arming change.
 //!
 //! The vehicle is behind [`vehicle::Vehicle`]: [`plant_vehicle::PlantVehicle`] flies the
 //! coupled plant through the emulated autopilot's inner loop (what SITL uses);
@@ -646,6 +643,9 @@ struct Emulator {
     /// PX4: the mode its offboard-loss fallback chose (`px4_failsafe`); OFFBOARD again when
     /// the setpoints return, unless a commanded mode change or a disarm came first.
     offboard_fallback: Option<u32>,
+    /// ArduPilot: GUID_TIMEOUT passed in GUIDED_NOGPS without a new target: level at the
+    /// current heading, hold the altitude (climb rate 0), until the next target.
+    guided_timed_out: bool,
 }
 
 impl Emulator {
@@ -687,6 +687,7 @@ impl Emulator {
             landed_since_s: None,
             flown_since_arm: false,
             offboard_fallback: None,
+            guided_timed_out: false,
         }
     }
 
@@ -855,6 +856,7 @@ impl Emulator {
                 if self.mode() == self.external_mode() {
                     self.target_since_mode = true;
                 }
+                self.guided_timed_out = false;
                 {
                     let mut o = lock(&self.shared.obs);
                     if self.cfg.record {
@@ -1169,6 +1171,7 @@ impl Emulator {
         };
         if changed {
             self.target_since_mode = false;
+            self.guided_timed_out = false;
             // PX4's AUTO.LAND and ArduPilot's LAND hold the position where they began when
             // the estimator has one (here: a fresh vision pose); without one they descend
             // level and drift.
@@ -1332,17 +1335,20 @@ impl Emulator {
             if stale {
                 match self.cfg.personality {
                     Personality::Px4 => self.px4_offboard_lost(now),
-                    Personality::Ardupilot => {
-                        let what = "Guided: attitude timeout, levelling, landing";
-                        let land = self.land_mode();
-                        self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, what);
+                    // ArduPilot (`ModeGuided::angle_control_run`): no announcement, no mode
+                    // change; level at the target's heading and climb rate 0 until the next
+                    // target. Recorded here once per timeout.
+                    Personality::Ardupilot if !self.guided_timed_out => {
+                        self.guided_timed_out = true;
+                        let mode = self.mode();
                         lock(&self.shared.obs).failsafes.push(Failsafe {
                             t_s: now,
-                            reason: what.to_string(),
-                            new_mode: land,
+                            reason: "GUID_TIMEOUT: no attitude target; level, hold altitude"
+                                .to_string(),
+                            new_mode: mode,
                         });
-                        self.set_mode(land);
                     }
+                    Personality::Ardupilot => {}
                 }
             }
         }
@@ -1428,6 +1434,12 @@ impl Emulator {
             return VehicleCommand {
                 q_ned_frd: self.vehicle.attitude_ned_frd(),
                 thrust: ThrustCommand::Idle,
+            };
+        }
+        if self.mode() == self.external_mode() && self.guided_timed_out {
+            return VehicleCommand {
+                q_ned_frd: level,
+                thrust: ThrustCommand::ClimbRate(0.5),
             };
         }
         if self.mode() == self.external_mode()

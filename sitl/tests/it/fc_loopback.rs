@@ -225,25 +225,31 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
     assert!(tel.attitude.is_some());
     assert!(link.message_count(1) > 0, "SYS_STATUS streamed");
 
-    // Stopping the stream triggers the emulator's failsafe; the companion reports the change.
-    // PX4 falls back to COM_OBL_RC_ACT's mode (default Position, as PX4 SITL did), ArduPilot
-    // (emulated) lands.
-    let failsafe_mode = match p {
-        Personality::Px4 => "POSCTL",
-        Personality::Ardupilot => "LAND",
-    };
-    let cursor = 0;
-    let land = link
-        .wait_event(cursor, Duration::from_secs(4), |e| {
-            matches!(e, LinkEvent::ModeChanged { from: Some(from), to }
-                    if from.kind() == FlightMode::External && to.name() == failsafe_mode)
-        })
-        .expect("companion reports the failsafe mode change");
-    let after = land.at.duration_since(stream_stopped).as_secs_f64();
-    assert!(
-        after >= 0.4,
-        "failsafe came {after} s after the stream stopped"
-    );
+    // Stopping the stream triggers the emulator's failsafe. PX4 falls back to COM_OBL_RC_ACT's
+    // mode (default Position, as PX4 SITL did) and the companion reports the change;
+    // ArduPilot levels and holds its altitude in GUIDED_NOGPS after GUID_TIMEOUT, saying
+    // nothing (`ModeGuided::angle_control_run`).
+    if p == Personality::Px4 {
+        let land = link
+            .wait_event(0, Duration::from_secs(4), |e| {
+                matches!(e, LinkEvent::ModeChanged { from: Some(from), to }
+                    if from.kind() == FlightMode::External && to.name() == "POSCTL")
+            })
+            .expect("companion reports the failsafe mode change");
+        let after = land.at.duration_since(stream_stopped).as_secs_f64();
+        assert!(
+            after >= 0.4,
+            "failsafe came {after} s after the stream stopped"
+        );
+    } else {
+        wait_until("GUID_TIMEOUT", || !fc.failsafes().is_empty());
+        let after = stream_stopped.elapsed().as_secs_f64();
+        assert!(
+            after >= 0.4,
+            "failsafe came {after} s after the stream stopped"
+        );
+        assert_eq!(fc.custom_mode(), 20, "still GUIDED_NOGPS");
+    }
     let fs = fc.failsafes();
     assert_eq!(fs.len(), 1, "{fs:?}");
     // The STATUSTEXT that says so arrived as an event too (PX4's says only "Failsafe
@@ -256,12 +262,17 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
             );
             "Failsafe activated".to_string()
         }
-        Personality::Ardupilot => fs[0].reason.clone(),
+        Personality::Ardupilot => {
+            assert!(fs[0].reason.contains("GUID_TIMEOUT"), "{fs:?}");
+            String::new()
+        }
     };
-    assert!(link.events_since(0).iter().any(|e| matches!(
-        &e.event,
-        LinkEvent::StatusText { text, .. } if text == &said
-    )));
+    if p == Personality::Px4 {
+        assert!(link.events_since(0).iter().any(|e| matches!(
+            &e.event,
+            LinkEvent::StatusText { text, .. } if text == &said
+        )));
+    }
     // And the earlier mode/arming changes were reported in order.
     let changes: Vec<String> = link
         .events_since(0)
@@ -273,8 +284,8 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
         })
         .collect();
     let expect: Vec<String> = match p {
-        Personality::Px4 => ["POSCTL", "OFFBOARD", "armed=true", "POSCTL"],
-        Personality::Ardupilot => ["STABILIZE", "GUIDED_NOGPS", "armed=true", "LAND"],
+        Personality::Px4 => &["POSCTL", "OFFBOARD", "armed=true", "POSCTL"][..],
+        Personality::Ardupilot => &["STABILIZE", "GUIDED_NOGPS", "armed=true"][..],
     }
     .iter()
     .map(|s| s.to_string())
@@ -288,7 +299,7 @@ fn px4_connect_offboard_arm_stream_and_offboard_loss_falls_back_to_position() {
 }
 
 #[test]
-fn ardupilot_connect_guided_nogps_arm_stream_and_guid_timeout_lands() {
+fn ardupilot_connect_guided_nogps_arm_stream_and_guid_timeout_levels_and_stays() {
     connect_mode_arm_stream_failsafe(Personality::Ardupilot, AutopilotProfile::Ardupilot);
 }
 

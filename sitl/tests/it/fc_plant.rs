@@ -257,18 +257,46 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
         lp.pos_ned_m
     );
 
-    // When the stream stops, then the failsafe levels, descends and disarms on touchdown:
-    // PX4 in Position (COM_OBL_RC_ACT's default; without a remote its failsafe setpoint
-    // descends at the land speed and holds zero horizontal velocity), ArduPilot in LAND.
+    // When the stream stops, then PX4 falls back to Position (COM_OBL_RC_ACT's default;
+    // without a remote its failsafe setpoint descends at the land speed and holds zero
+    // horizontal velocity); ArduPilot, after GUID_TIMEOUT, levels and holds its altitude in
+    // GUIDED_NOGPS (no announcement, no mode change) until a LAND (here: the companion's).
     let stopped = Instant::now();
     let cursor = link.event_cursor();
-    link.wait_event(cursor, Duration::from_secs(10), |e| {
-        matches!(e, LinkEvent::ModeChanged { to, .. } if match p {
-            Personality::Px4 => to.name() == "POSCTL",
-            Personality::Ardupilot => to.kind() == FlightMode::Land,
-        })
-    })
-    .expect("the companion sees the failsafe's mode change");
+    match p {
+        Personality::Px4 => {
+            link.wait_event(
+                cursor,
+                Duration::from_secs(10),
+                |e| matches!(e, LinkEvent::ModeChanged { to, .. } if to.name() == "POSCTL"),
+            )
+            .expect("the companion sees the failsafe's mode change");
+        }
+        Personality::Ardupilot => {
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while fc.failsafes().is_empty() {
+                assert!(Instant::now() < deadline, "no GUID_TIMEOUT");
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            assert!(fc.failsafes()[0].reason.contains("GUID_TIMEOUT"));
+            // The climb the last setpoint left it in is arrested (climb rate 0 at ≤ 2.5 m/s
+            // of correction), then it holds: level, at one height, still in GUIDED_NOGPS.
+            std::thread::sleep(Duration::from_secs(2));
+            let z0 = truth(&fc).pos_w_m.z;
+            std::thread::sleep(Duration::from_secs(1));
+            let t = truth(&fc);
+            assert!(osprey::frames::tilt_rad(&t.att) < 0.05, "{:?}", t.att);
+            assert!(
+                (t.pos_w_m.z - z0).abs() < 0.2 && t.vel_w_m_s.z.abs() < 0.2,
+                "z {z0:.3} → {:.3} m, vz {:.3} m/s",
+                t.pos_w_m.z,
+                t.vel_w_m_s.z
+            );
+            assert_eq!(fc.custom_mode(), 20, "still GUIDED_NOGPS");
+            assert!(fc.armed());
+            link.set_mode(FlightMode::Land).unwrap();
+        }
+    }
     let mut max_descent = 0.0f64;
     let mut levelled = false;
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -332,6 +360,6 @@ fn px4_offboard_flies_the_plant_and_offboard_loss_descends_it_in_position() {
 }
 
 #[test]
-fn ardupilot_guided_nogps_flies_the_plant_and_guid_timeout_lands_it() {
+fn ardupilot_guided_nogps_flies_the_plant_guid_timeout_holds_it_and_land_lands_it() {
     fly_and_failsafe(Personality::Ardupilot, AutopilotProfile::Ardupilot);
 }

@@ -297,8 +297,8 @@ fn lockstep_world_takes_off_hovers_and_is_deterministic() {
     assert!(worst <= 1e-9, "runs differ by {worst}");
 }
 
-/// Fly to 1 m, go silent, and check the autopilot's setpoint-loss failsafe (`timeout_s` of
-/// simulated time after the last setpoint) lands and disarms the plant.
+/// Fly to 1 m, go silent, and check PX4's setpoint-loss failsafe (`timeout_s` of simulated
+/// time after the last setpoint) lands and disarms the plant.
 fn silent_companion_failsafe(personality: Personality, timeout_s: f64) {
     let scenario = Scenario::from_toml_str("world-hover", SCENARIO).unwrap();
     let mut cfg = WorldConfig::new(scenario);
@@ -385,10 +385,70 @@ fn px4_lockstep_companion_that_stops_answering_times_out_and_offboard_loss_lands
     silent_companion_failsafe(Personality::Px4, 1.0);
 }
 
+/// ArduPilot after GUID_TIMEOUT (3 s; GUIDED_NOGPS with GUID_OPTIONS = 8, the world's
+/// default): no announcement and no mode change; level at its heading, climb rate 0, in
+/// GUIDED_NOGPS until a target comes (`ModeGuided::angle_control_run`). Real ArduPilot SITL
+/// did that with the companion gone (and drifted 41 m in 126 s); only its GCS failsafe
+/// lands it (`fc_loopback`, `firmware_failsafes`), off here: this stub companion heartbeats
+/// on the wall clock, once in its 4 s of lockstep flight.
 #[test]
-fn ardupilot_lockstep_companion_that_stops_answering_times_out_and_guid_timeout_lands() {
-    // GUIDED_NOGPS with GUID_OPTIONS = 8 (the world's default for ArduPilot), GUID_TIMEOUT 3 s.
-    silent_companion_failsafe(Personality::Ardupilot, 3.0);
+fn ardupilot_lockstep_companion_that_stops_answering_then_guid_timeout_levels_and_holds() {
+    let scenario = Scenario::from_toml_str("world-hover", SCENARIO).unwrap();
+    let mut cfg = WorldConfig::new(scenario);
+    cfg.personality = Personality::Ardupilot;
+    cfg.fc_params.push(("FS_GCS_ENABLE".into(), 0.0));
+    let (mut world, companion) = world_and_companion(cfg);
+    let last = 480;
+    let comp = std::thread::spawn(move || companion(last, 0..0));
+    for _ in 0..=last {
+        world.step_mocap_period().unwrap();
+        assert_eq!(
+            world.wait_for_answer(Duration::from_secs(10)),
+            Answer::Setpoint
+        );
+    }
+    assert_eq!(comp.join().unwrap().len(), last as usize + 1);
+    let last_setpoint_s = (last as f64) / 120.0 + 0.008;
+    let mut at_timeout = None;
+    // 8 s of silence.
+    for _ in 0..960 {
+        world.step_mocap_period().unwrap();
+        let _ = world.wait_for_answer(Duration::from_millis(2));
+        if at_timeout.is_none() && !world.failsafes().is_empty() {
+            at_timeout = Some(world.truth());
+        }
+    }
+    let fs = world.failsafes();
+    assert_eq!(fs.len(), 1, "{fs:?}");
+    assert!(fs[0].reason.contains("GUID_TIMEOUT"), "{fs:?}");
+    assert!(
+        (fs[0].t_s - last_setpoint_s - 3.0).abs() < 0.02,
+        "GUID_TIMEOUT at {} s, last setpoint at {last_setpoint_s} s",
+        fs[0].t_s
+    );
+    let at = at_timeout.unwrap();
+    let end = world.truth();
+    eprintln!(
+        "GUID_TIMEOUT: z {:.3} m at the timeout, {:.3} m 5 s later; tilt {:.4} rad",
+        at.state.pos_w_m.z,
+        end.state.pos_w_m.z,
+        osprey::frames::tilt_rad(&end.state.att_bw)
+    );
+    assert!(end.armed, "still flying");
+    assert_eq!(end.custom_mode, 20, "still GUIDED_NOGPS");
+    assert_eq!(end.contact, Contact::Airborne);
+    assert!(
+        (end.state.pos_w_m.z - at.state.pos_w_m.z).abs() < 0.15,
+        "height {:.3} → {:.3} m",
+        at.state.pos_w_m.z,
+        end.state.pos_w_m.z
+    );
+    assert!(
+        end.state.vel_w_m_s.z.abs() < 0.1,
+        "{:?}",
+        end.state.vel_w_m_s
+    );
+    assert!(osprey::frames::tilt_rad(&end.state.att_bw) < 0.05);
 }
 
 #[test]
