@@ -17,7 +17,8 @@
 //! | thrust | normalised 0..1 | normalised only with GUID_OPTIONS bit 3, else climb rate |
 //! | parameters | bytewise integer encoding | C-cast encoding |
 //!
-//! PX4 arms only in OFFBOARD (no remote, no global position: its other modes cannot arm).
+//! PX4 boots in Hold and arms only in OFFBOARD (no remote, no global position: its other modes
+//! cannot arm).
 //!
 //! Both: arming checks (a fresh vision pose is needed — under mocap the EKF has no position
 //! without it — and, in the external mode, a live setpoint stream), HEARTBEAT (1 Hz and on
@@ -87,6 +88,7 @@ pub enum Personality {
 const PX4_POSCTL: u32 = px4_failsafe::POSCTL;
 const PX4_OFFBOARD: u32 = 6 << 16;
 const PX4_AUTO_LAND: u32 = px4_failsafe::AUTO_LAND;
+const PX4_AUTO_LOITER: u32 = (4 << 16) | (3 << 24);
 const PX4_KNOWN: [u32; 8] = [
     1 << 16,
     2 << 16,
@@ -94,7 +96,7 @@ const PX4_KNOWN: [u32; 8] = [
     PX4_OFFBOARD,
     7 << 16,
     PX4_AUTO_LAND,
-    (4 << 16) | (3 << 24),
+    PX4_AUTO_LOITER,
     (4 << 16) | (5 << 24),
 ];
 // ArduCopter mode numbers (mode.h).
@@ -322,8 +324,9 @@ impl FlightController {
                 ));
             }
         }
+        // PX4 SITL booted in Hold (nav state AUTO_LOITER, its ULog); ArduPilot in STABILIZE.
         let initial_mode = match cfg.personality {
-            Personality::Px4 => PX4_POSCTL,
+            Personality::Px4 => PX4_AUTO_LOITER,
             Personality::Ardupilot => AC_STABILIZE,
         };
         let shared = Arc::new(Shared {

@@ -284,7 +284,7 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
         })
         .collect();
     let expect: Vec<String> = match p {
-        Personality::Px4 => &["POSCTL", "OFFBOARD", "armed=true", "POSCTL"][..],
+        Personality::Px4 => &["AUTO.LOITER", "OFFBOARD", "armed=true", "POSCTL"][..],
         Personality::Ardupilot => &["STABILIZE", "GUIDED_NOGPS", "armed=true"][..],
     }
     .iter()
@@ -329,7 +329,11 @@ fn px4_offboard_needs_a_setpoint_stream_first() {
         "{msg}"
     );
     assert!(msg.contains("no setpoint stream"), "{msg}");
-    assert_eq!(fc.custom_mode(), 3 << 16, "still POSCTL");
+    assert_eq!(
+        fc.custom_mode(),
+        (4 << 16) | (3 << 24),
+        "still in Hold, where PX4 boots"
+    );
     // Arming without vision: refused by the autopilot's arming check, reason surfaced.
     let e = link.arm().unwrap_err();
     assert!(e.to_string().contains("no vision position"), "{e}");

@@ -22,11 +22,12 @@ fn log_dir(name: &str) -> PathBuf {
 }
 
 /// Whether the wider bounds also cost less: they do where the inner loop holds the vehicle
-/// level through the pick (PX4, real and emulated). ArduPilot does not (measured: the pick
-/// at reach throws the vehicle ≈ 1 m sideways, m̂ swings 1.9–2.6 kg and touches 2.6, and the
-/// paper's bound, by clamping that swing, costs less: 67.7 vs 78.7), and neither does the
-/// emulated ArduPilot since it flies ArduPilot's attitude loop (84.5 vs 96.2; with PX4's loop
-/// it had the wider bounds cheaper).
+/// level through the pick (PX4, real and emulated: PX4 SITL 32.9 against the paper's 36.1).
+/// ArduPilot does not (measured: the pick at reach throws the vehicle ≈ 1 m sideways, m̂
+/// swings 1.9–2.6 kg and touches 2.6, and the paper's bound, by clamping that swing, costs
+/// as little or less: 76.3 vs 76.5 with battery compensation and angle boost off, 67.7 vs
+/// 78.7 before), and neither does the emulated ArduPilot since it flies ArduPilot's attitude
+/// loop (84.5 vs 96.4; with PX4's loop it had the wider bounds cheaper).
 #[derive(Clone, Copy, PartialEq)]
 enum Wider {
     Cheaper,
