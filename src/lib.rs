@@ -12,6 +12,7 @@ pub mod arm;
 pub mod config;
 pub mod control;
 pub mod estimate;
+pub mod expect;
 pub mod frames;
 pub mod io;
 pub mod log;

@@ -124,7 +124,45 @@ pub struct Scorecard {
     pub baselines: Option<BTreeMap<String, Scorecard>>,
 }
 
+/// The keys of [`Scorecard::rows`], in its order (what `osprey::expect` can check).
+const KEYS: [&str; 29] = [
+    "scenario",
+    "controller",
+    "gains",
+    "attitude",
+    "autopilot",
+    "mode",
+    "seed",
+    "sim_s",
+    "wall_s",
+    "pos_rms_m",
+    "pos_max_m",
+    "pos_rms_pickdrop_m",
+    "att_rms_rad",
+    "pitch_arm_rms_rad",
+    "ee_rms_m",
+    "mass_final_rel_err",
+    "mass_settle_s",
+    "mass_step_settle_s",
+    "touchdown_m_s",
+    "latency_p50_us",
+    "latency_p99_us",
+    "mocap_age_p50_ms",
+    "mocap_age_p99_ms",
+    "queue_delay_p99_us",
+    "frames_rx",
+    "frames_dropped",
+    "setpoints_tx",
+    "failsafes",
+    "crashed",
+];
+
 impl Scorecard {
+    /// The keys every scorecard's [`Scorecard::rows`] has, in order.
+    pub fn key_names() -> &'static [&'static str] {
+        &KEYS
+    }
+
     /// Every key with its value as text, in the order of the struct (`-` for null), for a
     /// human-readable table; `baselines` is left out.
     pub fn rows(&self) -> Vec<(&'static str, String)> {
@@ -467,6 +505,21 @@ fn max_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_key_list_is_the_rows_keys_in_order() {
+        let c: Scorecard = serde_json::from_str(
+            r#"{"scenario":"s","controller":"c","gains":"g","attitude":"a","mode":"fast",
+            "seed":1,"sim_s":1.0,"wall_s":1.0,"pos_rms_m":0.0,"pos_max_m":0.0,
+            "pos_rms_pickdrop_m":null,"att_rms_rad":0.0,"pitch_arm_rms_rad":0.0,"ee_rms_m":0.0,
+            "mass_final_rel_err":null,"mass_settle_s":null,"mass_step_settle_s":null,
+            "latency_p50_us":null,"latency_p99_us":null,"frames_rx":0,"frames_dropped":0,
+            "setpoints_tx":0,"failsafes":[],"crashed":false}"#,
+        )
+        .unwrap();
+        let keys: Vec<&str> = c.rows().iter().map(|(k, _)| *k).collect();
+        assert_eq!(keys, Scorecard::key_names());
+    }
 
     fn series(f: impl Fn(f64) -> (f64, f64)) -> Vec<(f64, f64, f64)> {
         (0..2000)

@@ -6,6 +6,11 @@
 //! same scenario and seed, in parallel, and adds their scorecards under `baselines`.
 //! `--json` prints exactly one JSON object on stdout.
 //!
+//! Checks: the scenario's `[expect]` table and every `--expect KEY OP VALUE` are judged on
+//! the flight's scorecard (`osprey::expect`), each verdict on stderr; exit 0 when all hold,
+//! 1 when any fails (each named with its value and bound), 2 for a usage error. `--junit
+//! FILE` writes them as JUnit XML, one test case per scenario × seed × check.
+//!
 //! Without `--fast`: the wire-mode SITL (`osprey_sitl::wire`): the companion runtime — the
 //! `osprey fly` code path — against the emulated autopilot, Motive and servo bus over real
 //! sockets and a pty, lockstep (or `--realtime`); the flight log goes to
@@ -18,12 +23,13 @@ use std::time::Instant;
 use clap::Args;
 use osprey::config::Config;
 use osprey::control::registry;
+use osprey::expect::{self, Expectation, FlightVerdicts};
 use osprey::scorecard::Scorecard;
 use osprey_sitl::computed_torque;
 use osprey_sitl::fast::{self, FastError, GainSet, RunOptions, Scenario, ScenarioError};
 use osprey_sitl::inner::AttitudePath;
 
-use super::EXIT_USAGE;
+use super::{EXIT_RUNTIME, EXIT_USAGE};
 
 #[derive(Debug, Args)]
 pub struct SitlArgs {
@@ -83,9 +89,78 @@ pub struct SitlArgs {
     /// (PATH to its `bin/px4`, see sitl/firmware/README.md) flying the same plant, lockstep.
     #[arg(long, value_name = "px4|ardupilot|px4-sitl:PATH|ardupilot-sitl:PATH")]
     pub autopilot: Option<String>,
+    /// A pass/fail check on the flight's scorecard, KEY OP VALUE with OP one of <= < >= >
+    /// == != (e.g. 'pos_rms_m<=0.03', 'failsafes==none'); repeatable, judged with the
+    /// scenario's [expect] table. Exit 1 if any fails.
+    #[arg(long = "expect", value_name = "KEY OP VALUE")]
+    pub expect: Vec<String>,
+    /// Leave the scenario's [expect] table out (the --expect checks still count): to fly a
+    /// controller or gain set the table was not written for and report whatever it scores.
+    #[arg(long)]
+    pub no_expect: bool,
+    /// Write the checks' verdicts as JUnit XML (one test case per scenario × seed × check).
+    #[arg(long, value_name = "FILE")]
+    pub junit: Option<PathBuf>,
     /// List the built-in scenarios and registered controllers, and exit.
     #[arg(long)]
     pub list: bool,
+}
+
+/// The command line's `--expect`s, or the usage error that names the bad one.
+fn parse_expects(args: &SitlArgs) -> Result<Vec<Expectation>, String> {
+    args.expect
+        .iter()
+        .map(|s| Expectation::parse(s).map_err(|e| e.to_string()))
+        .collect()
+}
+
+/// Judge the flight: the scenario's `[expect]` and the command line's checks, each verdict on
+/// stderr, the JUnit file if asked; exit 1 if any failed.
+fn judge(
+    scenario: &Scenario,
+    extra: &[Expectation],
+    card: &Scorecard,
+    args: &SitlArgs,
+) -> anyhow::Result<ExitCode> {
+    let junit = args.junit.as_deref();
+    let mut checks = if args.no_expect {
+        Vec::new()
+    } else {
+        scenario.expectations()
+    };
+    checks.extend(extra.iter().cloned());
+    let verdicts = expect::check_all(&checks, card);
+    for v in &verdicts {
+        eprintln!("expect: {v}");
+    }
+    let failed = verdicts.iter().filter(|v| !v.passed).count();
+    if !verdicts.is_empty() {
+        eprintln!(
+            "expect: {} of {} checks hold{}",
+            verdicts.len() - failed,
+            verdicts.len(),
+            if failed > 0 { "; FAILED" } else { "" }
+        );
+    }
+    if let Some(path) = junit {
+        let xml = expect::junit_xml(
+            "osprey sitl",
+            &[FlightVerdicts {
+                scenario: card.scenario.clone(),
+                seed: card.seed,
+                wall_s: card.wall_s,
+                verdicts,
+            }],
+        );
+        std::fs::write(path, xml)
+            .map_err(|e| anyhow::anyhow!("cannot write the JUnit file {}: {e}", path.display()))?;
+        eprintln!("junit: {}", path.display());
+    }
+    Ok(if failed > 0 {
+        ExitCode::from(EXIT_RUNTIME)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 fn parse_starve(s: &str) -> Result<osprey_sitl::starve::Starve, String> {
@@ -137,8 +212,15 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::from(EXIT_USAGE));
     }
+    let extra = match parse_expects(&args) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("error: --expect {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
     if !args.fast {
-        return wire(&args, &base);
+        return wire(&args, &base, &extra);
     }
     if args.autopilot.is_some() {
         eprintln!(
@@ -160,27 +242,31 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         ..RunOptions::default()
     };
     let started = Instant::now();
-    let result = Scenario::load(&args.scenario)
-        .map_err(FastError::from)
-        .and_then(|s| {
-            let cfg = fast::companion_config(&s, &base, gains)?;
-            if args.controller == computed_torque::NAME {
-                // The coupled baseline of Table I needs the scenario's model and arm
-                // reference, so it is built here rather than from the registry.
-                let ct = computed_torque::for_scenario(&s, &cfg)?;
-                let main = fast::run(&s, &cfg, Box::new(ct), &opts)?;
-                let others = if args.compare {
-                    let (a, mut rest) =
-                        fast::run_compare(&s, &cfg, registry::PRIMARY, true, &opts)?;
-                    rest.insert(0, a);
-                    rest
-                } else {
-                    Vec::new()
-                };
-                return Ok((main, others));
-            }
-            fast::run_compare(&s, &cfg, &args.controller, args.compare, &opts)
-        });
+    let scenario = match Scenario::load(&args.scenario) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
+    let result = Ok::<_, FastError>(&scenario).and_then(|s| {
+        let cfg = fast::companion_config(s, &base, gains)?;
+        if args.controller == computed_torque::NAME {
+            // The coupled baseline of Table I needs the scenario's model and arm
+            // reference, so it is built here rather than from the registry.
+            let ct = computed_torque::for_scenario(s, &cfg)?;
+            let main = fast::run(s, &cfg, Box::new(ct), &opts)?;
+            let others = if args.compare {
+                let (a, mut rest) = fast::run_compare(s, &cfg, registry::PRIMARY, true, &opts)?;
+                rest.insert(0, a);
+                rest
+            } else {
+                Vec::new()
+            };
+            return Ok((main, others));
+        }
+        fast::run_compare(s, &cfg, &args.controller, args.compare, &opts)
+    });
     let (main, others) = match result {
         Ok(r) => r,
         Err(e) if is_usage(&e) => {
@@ -203,7 +289,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
             wall
         );
     }
-    Ok(ExitCode::SUCCESS)
+    judge(&scenario, &extra, &main.card, &args)
 }
 
 fn is_usage(e: &FastError) -> bool {
@@ -261,7 +347,7 @@ pub(crate) fn parse_autopilot(
     }
 }
 
-fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
+fn wire(args: &SitlArgs, base: &Config, extra: &[Expectation]) -> anyhow::Result<ExitCode> {
     use osprey_sitl::wire::{self, WireError, WireOptions};
     use osprey_sitl::world::Pacing;
     if args.compare || args.attitude.is_some() {
@@ -364,5 +450,5 @@ fn wire(args: &SitlArgs, base: &Config) -> anyhow::Result<ExitCode> {
         eprintln!("warning: {e}");
     }
     eprintln!("log: {}", f.report.log_path.display());
-    Ok(ExitCode::SUCCESS)
+    judge(&scenario, extra, &f.card, args)
 }

@@ -25,6 +25,7 @@ mod natnet_captures;
 mod natnet_robustness;
 mod parser_props;
 mod review;
+mod sitl_expect;
 mod sitl_fast;
 mod sitl_servo_plant;
 mod sitl_wire;

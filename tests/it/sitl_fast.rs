@@ -117,7 +117,9 @@ fn hover_payload_steps_meets_the_acceptance_thresholds() {
 #[test]
 fn the_papers_gain_set_is_flown_and_reported() {
     for scenario in ["paper-lemniscate", "paper-minsnap", "hover-payload-steps"] {
-        let v = scorecard(&["--scenario", scenario, "--gains", "paper"]);
+        // (--no-expect: the scenarios' [expect] tables are for the default gains; the
+        // paper's crash on some, and that is what is being reported.)
+        let v = scorecard(&["--scenario", scenario, "--gains", "paper", "--no-expect"]);
         assert_eq!(v["gains"], "paper");
         // Reported whatever it scores: a complete, finite scorecard.
         for key in ["pos_rms_m", "pos_max_m", "att_rms_rad", "sim_s", "wall_s"] {
@@ -177,6 +179,9 @@ fn given_computed_torque_when_flown_from_the_cli_then_the_coupled_baseline_flies
         "paper-lemniscate",
         "--controller",
         "computed-torque",
+        // The table's pick/drop bound is the adaptive law's; this baseline is not told of
+        // the payload.
+        "--no-expect",
     ]);
     // Then it flies it without failsafe, within a few cm (measured in release: 24 mm RMS,
     // 76 mm max — the payload it was not told about costs it against the adaptive law)

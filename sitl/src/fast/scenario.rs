@@ -261,6 +261,11 @@ pub struct Scenario {
     /// config file and gain set, e.g. `[config.position] mass_max_kg = 2.2`.
     #[serde(default)]
     pub config: toml::Table,
+    /// Pass/fail checks on the flight's scorecard (`osprey::expect`): `KEY = "OP VALUE"`,
+    /// e.g. `pos_rms_m = "<= 0.03"`, `failsafes = "== none"`. `osprey sitl` exits 1 when one
+    /// fails.
+    #[serde(default)]
+    pub expect: std::collections::BTreeMap<String, String>,
 }
 
 fn default_seed() -> u64 {
@@ -324,6 +329,14 @@ impl Scenario {
         self.duration_s - self.takeoff.duration_s - self.end_hold_s
     }
 
+    /// The scenario's `[expect]` table as checks (validated when the scenario was read).
+    pub fn expectations(&self) -> Vec<osprey::expect::Expectation> {
+        self.expect
+            .iter()
+            .filter_map(|(k, c)| osprey::expect::Expectation::from_table_entry(k, c).ok())
+            .collect()
+    }
+
     /// Start of the score window, s.
     pub fn score_from_s(&self) -> f64 {
         self.score.from_s.unwrap_or(self.takeoff.duration_s)
@@ -336,6 +349,11 @@ impl Scenario {
                 message: m,
             })
         };
+        for (k, c) in &self.expect {
+            if let Err(e) = osprey::expect::Expectation::from_table_entry(k, c) {
+                return bad(format!("[expect] {e}"));
+            }
+        }
         let pos = |x: f64| x.is_finite() && x > 0.0;
         if !pos(self.duration_s) || self.duration_s > 3600.0 {
             return bad(format!(

@@ -705,6 +705,7 @@ fn hover_scenario(cfg: &EnvConfig) -> Scenario {
             [position]
             mass_max_kg = 2.2
         },
+        expect: Default::default(),
     }
 }
 
