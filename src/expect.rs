@@ -256,31 +256,7 @@ impl Expectation {
 
     /// The flight's value of a numeric key, unrounded (`rows` rounds for display).
     fn numeric_value(&self, c: &Scorecard) -> Option<f64> {
-        let v = match self.key.as_str() {
-            "seed" => Some(c.seed as f64),
-            "sim_s" => Some(c.sim_s),
-            "wall_s" => Some(c.wall_s),
-            "pos_rms_m" => Some(c.pos_rms_m),
-            "pos_max_m" => Some(c.pos_max_m),
-            "pos_rms_pickdrop_m" => c.pos_rms_pickdrop_m,
-            "att_rms_rad" => Some(c.att_rms_rad),
-            "pitch_arm_rms_rad" => Some(c.pitch_arm_rms_rad),
-            "ee_rms_m" => Some(c.ee_rms_m),
-            "mass_final_rel_err" => c.mass_final_rel_err,
-            "mass_settle_s" => c.mass_settle_s,
-            "mass_step_settle_s" => c.mass_step_settle_s,
-            "touchdown_m_s" => c.touchdown_m_s,
-            "latency_p50_us" => c.latency_p50_us,
-            "latency_p99_us" => c.latency_p99_us,
-            "mocap_age_p50_ms" => c.mocap_age_p50_ms,
-            "mocap_age_p99_ms" => c.mocap_age_p99_ms,
-            "queue_delay_p99_us" => c.queue_delay_p99_us,
-            "frames_rx" => Some(c.frames_rx as f64),
-            "frames_dropped" => Some(c.frames_dropped as f64),
-            "setpoints_tx" => Some(c.setpoints_tx as f64),
-            _ => None,
-        };
-        v.filter(|x| x.is_finite())
+        c.number(&self.key)
     }
 }
 

@@ -36,6 +36,7 @@ pub mod motive;
 pub mod plant;
 pub mod servo;
 pub mod starve;
+pub mod suite;
 pub mod train;
 pub mod tune;
 pub mod wire;

@@ -16,7 +16,7 @@
 //! sockets and a pty, lockstep (or `--realtime`); the flight log goes to
 //! `--log-dir/<UTC>-<scenario>.mcap`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -101,6 +101,18 @@ pub struct SitlArgs {
     /// Write the checks' verdicts as JUnit XML (one test case per scenario × seed × check).
     #[arg(long, value_name = "FILE")]
     pub junit: Option<PathBuf>,
+    /// Fly a suite: a TOML file `scenarios = [...]` (built-in names or paths relative to
+    /// it) or a directory of scenario files, each for every seed of --seeds, in parallel;
+    /// prints mean / p95 / worst per scenario and key and the failed checks, writes
+    /// suite.json and suite.csv into --log-dir.
+    #[arg(long, value_name = "FILE|DIR")]
+    pub suite: Option<PathBuf>,
+    /// With --suite: the seeds, A..B inclusive (default: each scenario's own).
+    #[arg(long, value_name = "A..B")]
+    pub seeds: Option<String>,
+    /// With --suite: flights at once (default: one per core).
+    #[arg(long, value_name = "J")]
+    pub jobs: Option<usize>,
     /// List the built-in scenarios and registered controllers, and exit.
     #[arg(long)]
     pub list: bool,
@@ -219,6 +231,9 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(EXIT_USAGE));
         }
     };
+    if let Some(suite) = &args.suite {
+        return run_suite(&args, &base, &extra, suite);
+    }
     if !args.fast {
         return wire(&args, &base, &extra);
     }
@@ -451,4 +466,141 @@ fn wire(args: &SitlArgs, base: &Config, extra: &[Expectation]) -> anyhow::Result
     }
     eprintln!("log: {}", f.report.log_path.display());
     judge(&scenario, extra, &f.card, args)
+}
+
+/// `--suite`: every scenario × seed, `--jobs` at once, fast or wire; the summary table on
+/// stdout (or suite.json with `--json`), suite.json and suite.csv in `--log-dir`, the JUnit
+/// file if asked; exit 1 if any check failed.
+fn run_suite(
+    args: &SitlArgs,
+    base: &Config,
+    extra: &[Expectation],
+    path: &Path,
+) -> anyhow::Result<ExitCode> {
+    use osprey_sitl::suite;
+    use rayon::prelude::*;
+    if args.compare || args.autopilot.is_some() && args.fast {
+        eprintln!(
+            "error: --suite flies one controller per flight: drop --compare (and --autopilot with --fast)"
+        );
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
+    let scenarios = match suite::load(path) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
+    let seeds = match args.seeds.as_deref().map(suite::parse_seeds) {
+        None => None,
+        Some(Ok(s)) => Some(s),
+        Some(Err(e)) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
+    let gains: GainSet = args.gains.parse().map_err(anyhow::Error::msg)?;
+    let (personality, firmware) = match args.autopilot.as_deref().map(parse_autopilot) {
+        None => (None, None),
+        Some(Ok(choice)) => choice,
+        Some(Err(e)) => {
+            eprintln!("error: --autopilot {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
+    let jobs_list: Vec<(usize, u64)> = scenarios
+        .iter()
+        .enumerate()
+        .flat_map(|(i, s)| {
+            seeds
+                .clone()
+                .unwrap_or_else(|| vec![s.seed])
+                .into_iter()
+                .map(move |seed| (i, seed))
+        })
+        .collect();
+    let total = jobs_list.len();
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs).build()?;
+    // The same bar as `osprey tune`'s (stderr; hidden when it is not a terminal).
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} flights ({eta} left)",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let started = Instant::now();
+    std::fs::create_dir_all(&args.log_dir)?;
+    let fly = |i: usize, seed: u64| -> anyhow::Result<Scorecard> {
+        let s = &scenarios[i];
+        if args.fast {
+            let cfg = fast::companion_config(s, base, gains)?;
+            let opts = RunOptions {
+                seed: Some(seed),
+                gains,
+                ..RunOptions::default()
+            };
+            Ok(fast::run_named(s, &cfg, &args.controller, &opts)?.card)
+        } else {
+            use osprey_sitl::wire::{self, WireOptions};
+            let opts = WireOptions {
+                seed: Some(seed),
+                gains,
+                controller: args.controller.clone(),
+                log_dir: args.log_dir.join(format!("{}-seed{seed}", s.name)),
+                stop: super::signals::stop_flag(),
+                personality,
+                firmware: firmware.clone(),
+                ..WireOptions::default()
+            };
+            Ok(wire::run(s, base, &opts)?.card)
+        }
+    };
+    let results: Vec<anyhow::Result<suite::SuiteFlight>> = pool.install(|| {
+        jobs_list
+            .par_iter()
+            .map(|&(i, seed)| {
+                let r = fly(i, seed).map(|card| suite::judge(&scenarios[i], extra, card));
+                bar.inc(1);
+                r
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let mut flights = Vec::with_capacity(total);
+    for r in results {
+        flights.push(r?);
+    }
+    let summary = suite::summarise(&mut flights);
+    let json = serde_json::to_string_pretty(&summary)? + "\n";
+    let jpath = args.log_dir.join("suite.json");
+    let cpath = args.log_dir.join("suite.csv");
+    std::fs::write(&jpath, &json)?;
+    std::fs::write(&cpath, suite::csv(&summary))?;
+    if args.json {
+        print!("{json}");
+    } else {
+        print!("{}", suite::table(&summary));
+    }
+    eprintln!(
+        "suite: {total} flights on {jobs} jobs in {:.1} s wall; {} and {}",
+        started.elapsed().as_secs_f64(),
+        jpath.display(),
+        cpath.display()
+    );
+    if let Some(j) = &args.junit {
+        std::fs::write(j, suite::junit(&scenarios, extra, &flights))?;
+        eprintln!("junit: {}", j.display());
+    }
+    Ok(if summary.failed_flights > 0 {
+        ExitCode::from(EXIT_RUNTIME)
+    } else {
+        ExitCode::SUCCESS
+    })
 }

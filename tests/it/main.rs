@@ -28,6 +28,7 @@ mod review;
 mod sitl_expect;
 mod sitl_fast;
 mod sitl_servo_plant;
+mod sitl_suite;
 mod sitl_wire;
 mod train;
 mod traj;
