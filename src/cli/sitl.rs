@@ -362,6 +362,23 @@ pub(crate) fn parse_autopilot(
     }
 }
 
+/// `--autopilot` read, or `None` after saying why it is a usage error.
+fn autopilot_choice(
+    args: &SitlArgs,
+) -> Option<(
+    Option<osprey_sitl::fc::Personality>,
+    Option<osprey_sitl::firmware::FirmwareSpec>,
+)> {
+    match args.autopilot.as_deref().map(parse_autopilot) {
+        None => Some((None, None)),
+        Some(Ok(choice)) => Some(choice),
+        Some(Err(e)) => {
+            eprintln!("error: --autopilot {e}");
+            None
+        }
+    }
+}
+
 fn wire(args: &SitlArgs, base: &Config, extra: &[Expectation]) -> anyhow::Result<ExitCode> {
     use osprey_sitl::wire::{self, WireError, WireOptions};
     use osprey_sitl::world::Pacing;
@@ -370,13 +387,8 @@ fn wire(args: &SitlArgs, base: &Config, extra: &[Expectation]) -> anyhow::Result
         return Ok(ExitCode::from(EXIT_USAGE));
     }
     let gains: GainSet = args.gains.parse().map_err(anyhow::Error::msg)?;
-    let (personality, firmware) = match args.autopilot.as_deref().map(parse_autopilot) {
-        None => (None, None),
-        Some(Ok(choice)) => choice,
-        Some(Err(e)) => {
-            eprintln!("error: --autopilot {e}");
-            return Ok(ExitCode::from(EXIT_USAGE));
-        }
+    let Some((personality, firmware)) = autopilot_choice(args) else {
+        return Ok(ExitCode::from(EXIT_USAGE));
     };
     if firmware.is_some() && args.realtime {
         eprintln!(
@@ -501,13 +513,8 @@ fn run_suite(
         }
     };
     let gains: GainSet = args.gains.parse().map_err(anyhow::Error::msg)?;
-    let (personality, firmware) = match args.autopilot.as_deref().map(parse_autopilot) {
-        None => (None, None),
-        Some(Ok(choice)) => choice,
-        Some(Err(e)) => {
-            eprintln!("error: --autopilot {e}");
-            return Ok(ExitCode::from(EXIT_USAGE));
-        }
+    let Some((personality, firmware)) = autopilot_choice(args) else {
+        return Ok(ExitCode::from(EXIT_USAGE));
     };
     let jobs_list: Vec<(usize, u64)> = scenarios
         .iter()
