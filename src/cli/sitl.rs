@@ -110,7 +110,7 @@ pub struct SitlArgs {
     /// With --suite: the seeds, A..B inclusive (default: each scenario's own).
     #[arg(long, value_name = "A..B")]
     pub seeds: Option<String>,
-    /// With --suite: flights at once (default: one per core).
+    /// With --suite: flights at once (default: one per core; one with real firmware).
     #[arg(long, value_name = "J")]
     pub jobs: Option<usize>,
     /// List the built-in scenarios and registered controllers, and exit.
@@ -528,9 +528,17 @@ fn run_suite(
         })
         .collect();
     let total = jobs_list.len();
+    // Real firmware flies one instance at a time unless --jobs says otherwise (as `osprey
+    // tune`): its simulator ports are fixed.
     let jobs = args
         .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .unwrap_or_else(|| {
+            if firmware.is_some() {
+                1
+            } else {
+                std::thread::available_parallelism().map_or(1, |n| n.get())
+            }
+        })
         .max(1);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs).build()?;
     // The same bar as `osprey tune`'s (stderr; hidden when it is not a terminal).
