@@ -6,6 +6,16 @@
 //! names, or paths relative to the file), or a directory whose `*.toml` files are the
 //! scenarios. The summary holds no wall-clock figure and is ordered by scenario, then seed,
 //! so the same suite gives the same bytes whatever the job count.
+//!
+//! # Sharding
+//!
+//! `--shard I/N` flies the suite's flights `k` (0-based, in scenario, then seed order) with
+//! `k mod N = I − 1`: round-robin, so every shard gets a share of every scenario and the
+//! shards take about equally long. Every run (sharded or not) also writes `flights.json`, a
+//! [`ShardRecord`]: the flights with their scorecards and verdicts, which shard of which
+//! plan they are. [`merge`] checks that the records are the N shards of one plan, each
+//! once and complete, and summarises their flights with [`summarise`] — exactly what the
+//! unsharded run summarises, so its `suite.json` is the same bytes.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -35,6 +45,60 @@ pub enum SuiteError {
     },
     #[error("--seeds {0:?}: expected A..B (inclusive, A ≤ B, at most 100000 seeds) or one seed")]
     Seeds(String),
+    #[error("--shard {0:?}: expected I/N with 1 ≤ I ≤ N ≤ 10000")]
+    Shard(String),
+}
+
+/// Why shard records could not be merged.
+#[derive(Debug, thiserror::Error)]
+pub enum MergeError {
+    #[error("nothing to merge: name the shards' --log-dir directories")]
+    Empty,
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: not a suite's flights.json: {message}")]
+    Parse { path: String, message: String },
+    #[error(
+        "{path} is shard {index}/{count} of plan {plan}, {first} of plan {first_plan}: the shards come from different suites, seeds or checks"
+    )]
+    PlanMismatch {
+        path: String,
+        index: usize,
+        count: usize,
+        plan: String,
+        first: String,
+        first_plan: String,
+    },
+    #[error("{path} is one of {count} shards, {first} one of {first_count}")]
+    CountMismatch {
+        path: String,
+        count: usize,
+        first: String,
+        first_count: usize,
+    },
+    #[error("shard {index}/{count} is given twice ({a} and {b})")]
+    Duplicate {
+        index: usize,
+        count: usize,
+        a: String,
+        b: String,
+    },
+    #[error("shard {index}/{count} is missing: merge needs every shard of the plan")]
+    Missing { index: usize, count: usize },
+    #[error(
+        "{path}: shard {index}/{count} holds {got} flights, the plan gives it {expected} (an interrupted run?)"
+    )]
+    Incomplete {
+        path: String,
+        index: usize,
+        count: usize,
+        got: usize,
+        expected: usize,
+    },
 }
 
 #[derive(Debug, Deserialize)]
@@ -119,6 +183,58 @@ pub fn parse_seeds(s: &str) -> Result<Vec<u64>, SuiteError> {
     Ok((a..=b).collect())
 }
 
+/// `I/N`: shard I (1-based) of N.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    /// The whole suite (an unsharded run).
+    pub const WHOLE: Shard = Shard { index: 1, count: 1 };
+
+    pub fn parse(s: &str) -> Result<Self, SuiteError> {
+        let bad = || SuiteError::Shard(s.to_string());
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let index = i.trim().parse::<usize>().map_err(|_| bad())?;
+        let count = n.trim().parse::<usize>().map_err(|_| bad())?;
+        if index == 0 || index > count || count > 10_000 {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// Whether the suite's `k`-th flight (0-based) is this shard's.
+    pub fn takes(&self, k: usize) -> bool {
+        k % self.count == self.index - 1
+    }
+
+    /// This shard's items of `all` (round-robin, order kept).
+    pub fn pick<T: Clone>(&self, all: &[T]) -> Vec<T> {
+        all.iter()
+            .enumerate()
+            .filter(|(k, _)| self.takes(*k))
+            .map(|(_, x)| x.clone())
+            .collect()
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+/// One check's verdict as `flights.json` keeps it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckRecord {
+    /// `KEY OP VALUE`.
+    pub check: String,
+    pub actual: String,
+    pub passed: bool,
+}
+
 /// One flight of the suite.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SuiteFlight {
@@ -127,6 +243,144 @@ pub struct SuiteFlight {
     pub card: Scorecard,
     /// The failed checks, as text (`FAIL …`).
     pub failed: Vec<String>,
+    /// Every check judged, passed or not (the JUnit file's cases).
+    #[serde(default)]
+    pub checks: Vec<CheckRecord>,
+    /// The scenario's `[randomize]` draws for this seed, by name (empty without a table).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub draws: BTreeMap<String, f64>,
+}
+
+/// `flights.json`: what one run (a shard, or the whole suite as shard 1/1) flew.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardRecord {
+    /// Format of this file (1).
+    pub format: u32,
+    /// Fingerprint of the whole suite: [`plan_id`].
+    pub plan: String,
+    /// Flights in the whole suite.
+    pub planned: usize,
+    pub shard: Shard,
+    /// This shard's flights, in scenario, seed order.
+    pub flights: Vec<SuiteFlight>,
+}
+
+/// The file a run's `--log-dir` gets beside `suite.json`.
+pub const FLIGHTS_FILE: &str = "flights.json";
+
+/// A fingerprint of everything that decides what a suite flies and judges: how (mode,
+/// controller, gains, autopilot, the config), every scenario as loaded, every seed, the
+/// command line's checks, and this build's version. Shards that agree on it are parts of
+/// one plan. FNV-1a 64 of that description: a check against mixing up runs, not a seal.
+pub fn plan_id(how: &str, flights: &[(&Scenario, u64)], extra: &[Expectation]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |s: &str| {
+        for b in s.bytes().chain(std::iter::once(0u8)) {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    };
+    eat(osprey::VERSION);
+    eat(how);
+    for e in extra {
+        eat(&e.to_string());
+    }
+    for (s, seed) in flights {
+        eat(&format!("{s:?}"));
+        eat(&seed.to_string());
+    }
+    format!("{h:016x}")
+}
+
+/// Combine the shard records into the whole suite's flights, after checking that they are
+/// the N shards of one plan, each once and complete.
+pub fn merge(records: &[(String, ShardRecord)]) -> Result<Vec<SuiteFlight>, MergeError> {
+    let Some((first_path, first)) = records.first() else {
+        return Err(MergeError::Empty);
+    };
+    let count = first.shard.count;
+    let mut seen: Vec<Option<&str>> = vec![None; count];
+    for (path, r) in records {
+        if r.shard.count != count {
+            return Err(MergeError::CountMismatch {
+                path: path.clone(),
+                count: r.shard.count,
+                first: first_path.clone(),
+                first_count: count,
+            });
+        }
+        if r.plan != first.plan || r.planned != first.planned {
+            return Err(MergeError::PlanMismatch {
+                path: path.clone(),
+                index: r.shard.index,
+                count,
+                plan: r.plan.clone(),
+                first: first_path.clone(),
+                first_plan: first.plan.clone(),
+            });
+        }
+        let i = r.shard.index;
+        let slot = seen
+            .get_mut(i.wrapping_sub(1))
+            .ok_or_else(|| MergeError::Parse {
+                path: path.clone(),
+                message: format!("shard {i}/{count} is out of range"),
+            })?;
+        if let Some(a) = slot {
+            return Err(MergeError::Duplicate {
+                index: i,
+                count,
+                a: a.to_string(),
+                b: path.clone(),
+            });
+        }
+        *slot = Some(path);
+        let expected = (0..r.planned).filter(|&k| r.shard.takes(k)).count();
+        if r.flights.len() != expected {
+            return Err(MergeError::Incomplete {
+                path: path.clone(),
+                index: i,
+                count,
+                got: r.flights.len(),
+                expected,
+            });
+        }
+    }
+    if let Some(missing) = seen.iter().position(Option::is_none) {
+        return Err(MergeError::Missing {
+            index: missing + 1,
+            count,
+        });
+    }
+    Ok(records
+        .iter()
+        .flat_map(|(_, r)| r.flights.iter().cloned())
+        .collect())
+}
+
+/// Read `DIR/flights.json` (or the file itself, when a file is named).
+pub fn read_record(path: &Path) -> Result<(String, ShardRecord), MergeError> {
+    let file = if path.is_dir() {
+        path.join(FLIGHTS_FILE)
+    } else {
+        path.to_path_buf()
+    };
+    let shown = file.display().to_string();
+    let text = std::fs::read_to_string(&file).map_err(|source| MergeError::Read {
+        path: shown.clone(),
+        source,
+    })?;
+    let r: ShardRecord = serde_json::from_str(&text).map_err(|e| MergeError::Parse {
+        path: shown.clone(),
+        message: e.to_string(),
+    })?;
+    if r.format != 1 {
+        return Err(MergeError::Parse {
+            path: shown,
+            message: format!("format {} (this build reads 1)", r.format),
+        });
+    }
+    Ok((shown, r))
 }
 
 /// mean / p95 / worst of one key over a scenario's seeds.
@@ -171,13 +425,27 @@ const STAT_KEYS: [&str; 14] = [
 /// Judge one flight with its scenario's checks and the extra ones.
 pub fn judge(scenario: &Scenario, extra: &[Expectation], card: Scorecard) -> SuiteFlight {
     let verdicts = verdicts(scenario, extra, &card);
+    // Drawn again from the seed (cheap, and the same draws the flight flew).
+    let draws = scenario
+        .for_seed(card.seed)
+        .map(|(_, d)| d.into_iter().collect())
+        .unwrap_or_default();
     SuiteFlight {
+        draws,
         scenario: card.scenario.clone(),
         seed: card.seed,
         failed: verdicts
             .iter()
             .filter(|v| !v.passed)
             .map(|v| v.to_string())
+            .collect(),
+        checks: verdicts
+            .iter()
+            .map(|v| CheckRecord {
+                check: v.expectation.to_string(),
+                actual: v.actual.clone(),
+                passed: v.passed,
+            })
             .collect(),
         card,
     }
@@ -278,18 +546,27 @@ pub fn table(summary: &SuiteSummary) -> String {
     o
 }
 
-/// JUnit XML of every flight's checks.
-pub fn junit(scenarios: &[Scenario], extra: &[Expectation], flights: &[SuiteFlight]) -> String {
+/// JUnit XML of every flight's checks (from the flights' own records, so a merge writes
+/// the same file as the unsharded run, wall times aside).
+pub fn junit(flights: &[SuiteFlight]) -> String {
     let per: Vec<FlightVerdicts> = flights
         .iter()
-        .filter_map(|f| {
-            let s = scenarios.iter().find(|s| s.name == f.scenario)?;
-            Some(FlightVerdicts {
-                scenario: f.scenario.clone(),
-                seed: f.seed,
-                wall_s: f.card.wall_s,
-                verdicts: verdicts(s, extra, &f.card),
-            })
+        .map(|f| FlightVerdicts {
+            scenario: f.scenario.clone(),
+            seed: f.seed,
+            wall_s: f.card.wall_s,
+            verdicts: f
+                .checks
+                .iter()
+                .filter_map(|c| {
+                    // Written from a parsed expectation, so it parses again.
+                    Some(Verdict {
+                        expectation: Expectation::parse(&c.check).ok()?,
+                        actual: c.actual.clone(),
+                        passed: c.passed,
+                    })
+                })
+                .collect(),
         })
         .collect();
     expect::junit_xml("osprey sitl --suite", &per)
@@ -335,6 +612,8 @@ mod tests {
                     scenario: "a".into(),
                     seed: *s,
                     card: card("a", *s, *r),
+                    checks: vec![],
+                    draws: BTreeMap::new(),
                     failed: if *r > 0.03 {
                         vec!["FAIL pos_rms_m<=0.03".into()]
                     } else {
@@ -359,5 +638,106 @@ mod tests {
         // No wall time in the summary: it differs run to run.
         assert!(!x.stats["a"].contains_key("wall_s"));
         assert!(csv(&x).contains("a,pos_rms_m,4,0.027500,"));
+    }
+
+    fn record(index: usize, count: usize, plan: &str, planned: usize) -> ShardRecord {
+        let flights = (0..planned)
+            .filter(|&k| Shard { index, count }.takes(k))
+            .map(|k| SuiteFlight {
+                scenario: "a".into(),
+                seed: k as u64,
+                card: card("a", k as u64, 0.01 * k as f64),
+                failed: vec![],
+                checks: vec![],
+                draws: BTreeMap::new(),
+            })
+            .collect();
+        ShardRecord {
+            format: 1,
+            plan: plan.into(),
+            planned,
+            shard: Shard { index, count },
+            flights,
+        }
+    }
+
+    #[test]
+    fn shards_parse_and_split_round_robin_into_a_partition() {
+        assert_eq!(Shard::parse("2/4").unwrap(), Shard { index: 2, count: 4 });
+        for bad in ["0/4", "5/4", "1", "a/b", "1/0", "1/20000", ""] {
+            assert!(Shard::parse(bad).is_err(), "{bad}");
+        }
+        let all: Vec<usize> = (0..10).collect();
+        let mut union: Vec<usize> = (1..=4)
+            .flat_map(|i| Shard { index: i, count: 4 }.pick(&all))
+            .collect();
+        assert_eq!(Shard { index: 1, count: 4 }.pick(&all), [0, 4, 8]);
+        union.sort();
+        assert_eq!(union, all);
+        assert_eq!(Shard::WHOLE.pick(&all), all);
+    }
+
+    #[test]
+    fn merged_shards_summarise_as_the_whole_and_bad_sets_are_named() {
+        let whole = merge(&[("w".into(), record(1, 1, "p", 7))]).unwrap();
+        let parts: Vec<(String, ShardRecord)> = [3, 1, 2]
+            .iter()
+            .map(|&i| (format!("s{i}"), record(i, 3, "p", 7)))
+            .collect();
+        let mut merged = merge(&parts).unwrap();
+        let mut whole = whole;
+        assert_eq!(
+            serde_json::to_string(&summarise(&mut merged)).unwrap(),
+            serde_json::to_string(&summarise(&mut whole)).unwrap()
+        );
+        let err = |v: Vec<(String, ShardRecord)>| merge(&v).unwrap_err().to_string();
+        assert!(err(vec![]).contains("nothing to merge"));
+        let e = err(vec![
+            ("s1".into(), record(1, 3, "p", 7)),
+            ("s2".into(), record(2, 3, "p", 7)),
+        ]);
+        assert!(e.contains("shard 3/3 is missing"), "{e}");
+        let e = err(vec![
+            ("s1".into(), record(1, 2, "p", 7)),
+            ("t1".into(), record(1, 2, "p", 7)),
+        ]);
+        assert!(e.contains("shard 1/2 is given twice (s1 and t1)"), "{e}");
+        let e = err(vec![
+            ("s1".into(), record(1, 2, "p", 7)),
+            ("s2".into(), record(2, 2, "q", 7)),
+        ]);
+        assert!(e.contains("different suites"), "{e}");
+        let e = err(vec![
+            ("s1".into(), record(1, 2, "p", 7)),
+            ("s2".into(), record(2, 3, "p", 7)),
+        ]);
+        assert!(e.contains("one of 3 shards"), "{e}");
+        let mut short = record(2, 2, "p", 7);
+        short.flights.pop();
+        let e = err(vec![
+            ("s1".into(), record(1, 2, "p", 7)),
+            ("s2".into(), short),
+        ]);
+        assert!(e.contains("holds 2 flights, the plan gives it 3"), "{e}");
+    }
+
+    #[test]
+    fn a_flights_file_reads_back_bit_for_bit_and_bad_files_are_named() {
+        let d = std::env::temp_dir().join(format!("osprey-suite-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let mut r = record(1, 1, "p", 3);
+        r.flights[1].card.pos_rms_m = 0.1 + 0.2; // a float with a long decimal expansion
+        std::fs::write(d.join(FLIGHTS_FILE), serde_json::to_string(&r).unwrap()).unwrap();
+        let (_, back) = read_record(&d).unwrap();
+        assert_eq!(back, r);
+        std::fs::write(d.join(FLIGHTS_FILE), "{\"format\": 1}").unwrap();
+        let e = read_record(&d).unwrap_err().to_string();
+        assert!(
+            e.contains("flights.json: not a suite's flights.json"),
+            "{e}"
+        );
+        let e = read_record(&d.join("nope")).unwrap_err().to_string();
+        assert!(e.contains("cannot read"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
     }
 }

@@ -32,7 +32,10 @@ use osprey_sitl::inner::AttitudePath;
 use super::{EXIT_RUNTIME, EXIT_USAGE};
 
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct SitlArgs {
+    #[command(subcommand)]
+    pub command: Option<SitlCommand>,
     /// Run the fast in-process SITL (no sockets, faster than real time).
     #[arg(long)]
     pub fast: bool,
@@ -113,9 +116,39 @@ pub struct SitlArgs {
     /// With --suite: flights at once (default: one per core; one with real firmware).
     #[arg(long, value_name = "J")]
     pub jobs: Option<usize>,
+    /// With --suite: fly only shard I of N (the suite's flights round-robin, so a CI matrix
+    /// or a job array runs one shard per job); `osprey sitl merge` then combines the
+    /// shards' --log-dir directories into exactly the unsharded run's summary.
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
     /// List the built-in scenarios and registered controllers, and exit.
     #[arg(long)]
     pub list: bool,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum SitlCommand {
+    /// Combine the shards of a suite (`osprey sitl --suite … --shard I/N`, each with its own
+    /// --log-dir) into the whole suite's suite.json, suite.csv and flights.json — the same
+    /// summary the unsharded run writes — and --junit; exit 1 if a check failed, 2 if the
+    /// shards are not all the shards of one suite.
+    Merge(MergeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// The shards' --log-dir directories (or their flights.json files).
+    #[arg(required = true, value_name = "DIR")]
+    pub dirs: Vec<PathBuf>,
+    /// Where the merged suite.json, suite.csv and flights.json go.
+    #[arg(long, default_value = "flights")]
+    pub log_dir: PathBuf,
+    /// Print suite.json instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write every flight's checks as JUnit XML.
+    #[arg(long, value_name = "FILE")]
+    pub junit: Option<PathBuf>,
 }
 
 /// The command line's `--expect`s, or the usage error that names the bad one.
@@ -193,6 +226,13 @@ fn parse_starve(s: &str) -> Result<osprey_sitl::starve::Starve, String> {
 }
 
 pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
+    if let Some(SitlCommand::Merge(m)) = &args.command {
+        return merge(m);
+    }
+    if args.shard.is_some() && args.suite.is_none() {
+        eprintln!("error: --shard splits a suite: it needs --suite");
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
     if args.list {
         println!("scenarios:");
         for (name, _) in fast::scenario::BUILTIN {
@@ -512,11 +552,19 @@ fn run_suite(
             return Ok(ExitCode::from(EXIT_USAGE));
         }
     };
+    let shard = match args.shard.as_deref().map(suite::Shard::parse) {
+        None => suite::Shard::WHOLE,
+        Some(Ok(s)) => s,
+        Some(Err(e)) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
     let gains: GainSet = args.gains.parse().map_err(anyhow::Error::msg)?;
     let Some((personality, firmware)) = autopilot_choice(args) else {
         return Ok(ExitCode::from(EXIT_USAGE));
     };
-    let jobs_list: Vec<(usize, u64)> = scenarios
+    let plan_list: Vec<(usize, u64)> = scenarios
         .iter()
         .enumerate()
         .flat_map(|(i, s)| {
@@ -527,6 +575,21 @@ fn run_suite(
                 .map(move |seed| (i, seed))
         })
         .collect();
+    // Everything that decides what is flown and judged, so that `merge` can tell the shards
+    // of one plan from a mix of runs.
+    let how = format!(
+        "fast={} controller={} gains={} autopilot={:?} config={base:?}",
+        args.fast, args.controller, args.gains, args.autopilot
+    );
+    let plan = suite::plan_id(
+        &how,
+        &plan_list
+            .iter()
+            .map(|&(i, seed)| (&scenarios[i], seed))
+            .collect::<Vec<_>>(),
+        extra,
+    );
+    let jobs_list = shard.pick(&plan_list);
     let total = jobs_list.len();
     // Real firmware flies one instance at a time unless --jobs says otherwise (as `osprey
     // tune`): its simulator ports are fixed.
@@ -592,25 +655,64 @@ fn run_suite(
     for r in results {
         flights.push(r?);
     }
-    let summary = suite::summarise(&mut flights);
+    eprintln!(
+        "suite: {total} flights{} on {jobs} jobs in {:.1} s wall",
+        if shard == suite::Shard::WHOLE {
+            String::new()
+        } else {
+            format!(" (shard {shard} of {} flights)", plan_list.len())
+        },
+        started.elapsed().as_secs_f64(),
+    );
+    let record = suite::ShardRecord {
+        format: 1,
+        plan,
+        planned: plan_list.len(),
+        shard,
+        flights,
+    };
+    report_suite(&args.log_dir, args.json, args.junit.as_deref(), record)
+}
+
+/// Summarise a suite's (or a shard's) flights: suite.json, suite.csv and flights.json in
+/// `log_dir`, the table (or suite.json) on stdout, the JUnit file if asked; exit 1 if any
+/// check failed.
+fn report_suite(
+    log_dir: &Path,
+    json_out: bool,
+    junit: Option<&Path>,
+    mut record: osprey_sitl::suite::ShardRecord,
+) -> anyhow::Result<ExitCode> {
+    use osprey_sitl::suite;
+    let summary = suite::summarise(&mut record.flights);
+    std::fs::create_dir_all(log_dir)?;
     let json = serde_json::to_string_pretty(&summary)? + "\n";
-    let jpath = args.log_dir.join("suite.json");
-    let cpath = args.log_dir.join("suite.csv");
+    let jpath = log_dir.join("suite.json");
+    let cpath = log_dir.join("suite.csv");
+    let fpath = log_dir.join(suite::FLIGHTS_FILE);
     std::fs::write(&jpath, &json)?;
     std::fs::write(&cpath, suite::csv(&summary))?;
-    if args.json {
+    std::fs::write(&fpath, serde_json::to_string(&record)? + "\n")?;
+    if json_out {
         print!("{json}");
     } else {
+        if record.shard != suite::Shard::WHOLE {
+            println!(
+                "shard {} of a {}-flight suite (merge the shards for the whole):",
+                record.shard, record.planned
+            );
+        }
         print!("{}", suite::table(&summary));
     }
     eprintln!(
-        "suite: {total} flights on {jobs} jobs in {:.1} s wall; {} and {}",
-        started.elapsed().as_secs_f64(),
+        "suite: {}, {} and {}",
         jpath.display(),
-        cpath.display()
+        cpath.display(),
+        fpath.display()
     );
-    if let Some(j) = &args.junit {
-        std::fs::write(j, suite::junit(&scenarios, extra, &flights))?;
+    if let Some(j) = junit {
+        std::fs::write(j, suite::junit(&record.flights))
+            .map_err(|e| anyhow::anyhow!("cannot write the JUnit file {}: {e}", j.display()))?;
         eprintln!("junit: {}", j.display());
     }
     Ok(if summary.failed_flights > 0 {
@@ -618,4 +720,42 @@ fn run_suite(
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// `osprey sitl merge DIR…`: the shards' flights.json, checked to be every shard of one
+/// plan, reported as the unsharded run reports.
+fn merge(m: &MergeArgs) -> anyhow::Result<ExitCode> {
+    use osprey_sitl::suite;
+    let records = match m
+        .dirs
+        .iter()
+        .map(|d| suite::read_record(d))
+        .collect::<Result<Vec<_>, _>>()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
+    let flights = match suite::merge(&records) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
+    let (plan, planned) = records
+        .first()
+        .map(|(_, r)| (r.plan.clone(), r.planned))
+        .unwrap_or_default();
+    eprintln!("merge: {} shards, {} flights", records.len(), flights.len());
+    let record = suite::ShardRecord {
+        format: 1,
+        plan,
+        planned,
+        shard: suite::Shard::WHOLE,
+        flights,
+    };
+    report_suite(&m.log_dir, m.json, m.junit.as_deref(), record)
 }

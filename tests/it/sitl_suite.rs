@@ -124,3 +124,163 @@ fn given_a_bad_suite_or_seed_range_then_the_exit_is_2() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--seeds \"5..1\""));
 }
+
+#[test]
+fn given_four_shards_then_merge_gives_the_unsharded_suite_json_byte_for_byte() {
+    let whole = dir("whole");
+    let run = |out: &Path, extra: &[&str]| {
+        let mut a = vec![
+            "sitl",
+            "--fast",
+            "--suite",
+            "sitl/suites/builtin.toml",
+            "--seeds",
+            "1..6",
+            "--log-dir",
+            out.to_str().unwrap(),
+        ];
+        a.extend_from_slice(extra);
+        osprey(&a)
+    };
+    let o = run(&whole, &[]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let shards: Vec<PathBuf> = (1..=4).map(|i| dir(&format!("shard{i}"))).collect();
+    let mut held = 0;
+    for (i, d) in shards.iter().enumerate() {
+        let s = format!("{}/4", i + 1);
+        let o = run(d, &["--shard", &s, "--jobs", "1"]);
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            out.contains(&format!("shard {s} of a 18-flight suite")),
+            "{out}"
+        );
+        let r: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(d.join("flights.json")).unwrap()).unwrap();
+        held += r["flights"].as_array().unwrap().len();
+    }
+    // Round-robin over 18 flights: 5, 5, 4, 4.
+    assert_eq!(held, 18);
+    let merged = dir("merged");
+    let junit = merged.join("suite.xml");
+    let mut a = vec!["sitl", "merge"];
+    // Any order: merge sorts.
+    let names: Vec<String> = shards
+        .iter()
+        .rev()
+        .map(|d| d.display().to_string())
+        .collect();
+    a.extend(names.iter().map(String::as_str));
+    a.extend([
+        "--log-dir",
+        merged.to_str().unwrap(),
+        "--junit",
+        junit.to_str().unwrap(),
+    ]);
+    let o = osprey(&a);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(
+        std::fs::read(whole.join("suite.json")).unwrap(),
+        std::fs::read(merged.join("suite.json")).unwrap(),
+        "merged suite.json differs from the unsharded run's"
+    );
+    assert_eq!(
+        std::fs::read(whole.join("suite.csv")).unwrap(),
+        std::fs::read(merged.join("suite.csv")).unwrap()
+    );
+    let xml = std::fs::read_to_string(&junit).unwrap();
+    assert!(xml.contains("tests=\"72\" failures=\"0\""), "{xml}");
+
+    // Three of four shards, or a shard of another plan: refused, exit 2, named.
+    let o = osprey(&["sitl", "merge", &names[0], &names[1], &names[2]]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is missing"));
+    let other = dir("other-plan");
+    let o = osprey(&[
+        "sitl",
+        "--fast",
+        "--suite",
+        "sitl/suites/builtin.toml",
+        "--seeds",
+        "1..5",
+        "--shard",
+        "4/4",
+        "--log-dir",
+        other.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0));
+    let o = osprey(&[
+        "sitl",
+        "merge",
+        &names[1],
+        &names[2],
+        &names[3],
+        other.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("different suites, seeds or checks"), "{err}");
+    // --shard without a suite is a usage error.
+    let o = osprey(&["sitl", "--fast", "--shard", "1/2"]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn given_a_randomized_scenario_then_every_seed_flies_its_own_draws_and_records_them() {
+    let d = dir("monte-carlo");
+    let o = osprey(&[
+        "sitl",
+        "--fast",
+        "--suite",
+        "sitl/suites/monte-carlo.toml",
+        "--seeds",
+        "1..4",
+        "--log-dir",
+        d.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("flights.json")).unwrap()).unwrap();
+    let flights = r["flights"].as_array().unwrap();
+    assert_eq!(flights.len(), 4);
+    let rms: Vec<f64> = flights
+        .iter()
+        .map(|f| f["card"]["pos_rms_m"].as_f64().unwrap())
+        .collect();
+    let loss: Vec<f64> = flights
+        .iter()
+        .map(|f| f["draws"]["thrust_loss"].as_f64().unwrap())
+        .collect();
+    for w in rms.windows(2) {
+        assert_ne!(w[0], w[1], "{rms:?}");
+    }
+    assert!(loss.iter().all(|l| (0.0..=0.08).contains(l)), "{loss:?}");
+    for key in [
+        "wind_m_s",
+        "payload_mass_scale",
+        "mocap_latency_s",
+        "link1_length_scale",
+    ] {
+        assert!(
+            flights[0]["draws"][key].is_f64(),
+            "{key}: {}",
+            flights[0]["draws"]
+        );
+    }
+}

@@ -27,6 +27,7 @@
 //! Everything random (mocap noise, drops, gyro noise) comes from the seed: same scenario,
 //! seed and controller → the same scorecard, bit for bit, except `wall_s`.
 
+pub mod randomize;
 pub mod scenario;
 pub mod servo;
 
@@ -338,10 +339,17 @@ pub fn run(
         message,
     };
     let seed = opts.seed.unwrap_or(scenario.seed);
+    // The seed's draws of the scenario's [randomize] table (`randomize`): the world flown.
+    let (drawn, _) = scenario.for_seed(seed)?;
+    let scenario = &drawn;
     let path = opts.attitude.unwrap_or(scenario.autopilot.attitude);
+    // `params`: the vehicle as the autopilot's mixer knows it; the plant is built with the
+    // scenario's [plant] changes on top.
     let mut params = scenario.vehicle_params()?;
+    let mut built = scenario.plant_params()?;
     if let Some(m) = opts.quad_mass_kg {
         params.quad.mass_kg = m;
+        built.quad.mass_kg = m;
         params
             .validate()
             .map_err(|e| setup(format!("quad_mass_kg = {m}: {e}")))?;
@@ -351,7 +359,8 @@ pub fn run(
         ..EnvironmentParams::default()
     };
     let g = env.gravity_m_s2;
-    let mut plant = Plant::new(params.clone(), env).map_err(|e| setup(e.to_string()))?;
+    let mut plant = Plant::new(built, env).map_err(|e| setup(e.to_string()))?;
+    plant.set_rotor_thrust_loss(scenario.plant.thrust_loss);
     let start = plant.state().pos_w_m;
     let traj = trajectory(scenario, start)?;
 

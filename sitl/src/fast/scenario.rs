@@ -10,6 +10,7 @@ use std::path::Path;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use super::randomize::{PlantChanges, RandomizeSpec};
 use crate::inner::AttitudePath;
 use crate::plant::VehicleParams;
 
@@ -266,6 +267,14 @@ pub struct Scenario {
     /// fails.
     #[serde(default)]
     pub expect: std::collections::BTreeMap<String, String>,
+    /// The plant as built beyond its vehicle file: a thrust loss, a moved arm mount, scaled
+    /// links (what the companion is not told). None by default.
+    #[serde(default, skip_serializing_if = "PlantChanges::is_none")]
+    pub plant: PlantChanges,
+    /// Per-seed disturbances drawn for each flight ([`super::randomize`]): ranges of wind,
+    /// payload mass, mocap noise, latency and drops, thrust loss, arm mount and links.
+    #[serde(default, skip_serializing_if = "RandomizeSpec::is_empty")]
+    pub randomize: RandomizeSpec,
 }
 
 fn default_seed() -> u64 {
@@ -324,6 +333,85 @@ impl Scenario {
         })
     }
 
+    /// The vehicle the plant is built with: the vehicle file's with the scenario's `[plant]`
+    /// changes (the companion and the autopilot's mixer keep [`Self::vehicle_params`]).
+    pub fn plant_params(&self) -> Result<VehicleParams, ScenarioError> {
+        let nominal = self.vehicle_params()?;
+        if self.plant.is_none() {
+            return Ok(nominal);
+        }
+        let p = self.plant.apply(&nominal);
+        p.validate().map_err(|source| ScenarioError::Vehicle {
+            name: self.name.clone(),
+            source,
+        })?;
+        Ok(p)
+    }
+
+    /// The concrete scenario flight `seed` flies: the `[randomize]` table drawn for that
+    /// seed into the wind, payload, mocap, link and plant keys (the table itself emptied),
+    /// with the draws by name. Without a table: the scenario as it is, no draws.
+    pub fn for_seed(&self, seed: u64) -> Result<(Scenario, Vec<(String, f64)>), ScenarioError> {
+        if self.randomize.is_empty() {
+            return Ok((self.clone(), Vec::new()));
+        }
+        let draws = self.randomize.draw(seed);
+        let mut s = self.clone();
+        s.randomize = RandomizeSpec::default();
+        let get = |k: &str| draws.iter().find(|(n, _)| n == k).map(|(_, v)| *v);
+        if let Some(speed) = get("wind_m_s") {
+            let dir = get("wind_dir_deg").unwrap_or(0.0).to_radians();
+            s.wind.mean_w_m_s = [speed * dir.cos(), speed * dir.sin(), 0.0];
+        }
+        if let Some(g) = get("gust_sigma_m_s") {
+            s.wind.gust_sigma_m_s = [g, g, 0.5 * g];
+        }
+        // The gusts' own stream follows the flight's seed, as the sensor noise does.
+        if s.wind.gust_sigma_m_s.iter().any(|&g| g > 0.0) {
+            s.wind.seed = seed ^ 0x7769_6e64;
+        }
+        if let Some(k) = get("payload_mass_scale") {
+            for e in &mut s.payload {
+                if e.action == PayloadAction::Pick {
+                    e.mass_kg *= k;
+                    if let Some(i) = &mut e.inertia_kg_m2 {
+                        i.iter_mut().for_each(|x| *x *= k);
+                    }
+                }
+            }
+        }
+        let m = &mut s.mocap;
+        for (key, field) in [
+            ("mocap_pos_sigma_m", &mut m.pos_sigma_m),
+            ("mocap_att_sigma_rad", &mut m.att_sigma_rad),
+            ("mocap_latency_s", &mut m.latency_s),
+            ("mocap_drop_prob", &mut m.drop_prob),
+        ] {
+            if let Some(v) = get(key) {
+                *field = v;
+            }
+        }
+        if let Some(v) = get("setpoint_latency_s") {
+            s.autopilot.setpoint_latency_s = v;
+        }
+        if let Some(v) = get("thrust_loss") {
+            s.plant.thrust_loss = v;
+        }
+        for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+            if let Some(v) = get(&format!("arm_mount_offset_{axis}_m")) {
+                s.plant.arm_mount_offset_m[i] += v;
+            }
+        }
+        for (i, link) in ["link1", "link2"].iter().enumerate() {
+            if let Some(v) = get(&format!("{link}_length_scale")) {
+                s.plant.link_length_scale[i] *= v;
+            }
+        }
+        s.validate()?;
+        s.plant_params()?;
+        Ok((s, draws))
+    }
+
     /// How long the figure flies after the take-off before it holds at rest, s.
     pub fn figure_s(&self) -> f64 {
         self.duration_s - self.takeoff.duration_s - self.end_hold_s
@@ -353,6 +441,9 @@ impl Scenario {
             if let Err(e) = osprey::expect::Expectation::from_table_entry(k, c) {
                 return bad(format!("[expect] {e}"));
             }
+        }
+        if let Some(p) = self.randomize.problem().or_else(|| self.plant.problem()) {
+            return bad(p);
         }
         let pos = |x: f64| x.is_finite() && x > 0.0;
         if !pos(self.duration_s) || self.duration_s > 3600.0 {

@@ -52,6 +52,9 @@ pub struct Plant {
     /// the rotors' k_F, k_M as built (a thrust loss scales the live ones from these).
     wind_extra_w_m_s: Vector3<f64>,
     rotors_nominal: crate::plant::RotorParams,
+    /// 1 − a thrust loss present from the start (a scenario's `plant.thrust_loss`); fault
+    /// scales multiply it.
+    thrust_base: f64,
 }
 
 impl Plant {
@@ -74,6 +77,7 @@ impl Plant {
             wind: Wind::new(&env.wind),
             wind_extra_w_m_s: Vector3::zeros(),
             rotors_nominal: params.rotors.clone(),
+            thrust_base: 1.0,
             params,
             env,
             base_model: model.clone(),
@@ -183,8 +187,18 @@ impl Plant {
     /// autopilot's mixer is not told, as it is not on a real vehicle.
     pub fn set_rotor_thrust_scale(&mut self, scale: f64) {
         if scale.is_finite() && scale > 0.0 && scale <= 1.0 {
-            self.params.rotors.k_f = self.rotors_nominal.k_f * scale;
-            self.params.rotors.k_m = self.rotors_nominal.k_m * scale;
+            self.params.rotors.k_f = self.rotors_nominal.k_f * scale * self.thrust_base;
+            self.params.rotors.k_m = self.rotors_nominal.k_m * scale * self.thrust_base;
+        }
+    }
+
+    /// A thrust loss the vehicle has from the start (worn props, a sagging battery: a
+    /// scenario's `plant.thrust_loss`, in [0, 0.5]; anything else is ignored): every rotor's
+    /// k_F, k_M × (1 − loss), under any later [`Self::set_rotor_thrust_scale`].
+    pub fn set_rotor_thrust_loss(&mut self, loss: f64) {
+        if loss.is_finite() && (0.0..=0.5).contains(&loss) {
+            self.thrust_base = 1.0 - loss;
+            self.set_rotor_thrust_scale(1.0);
         }
     }
 
@@ -380,5 +394,26 @@ impl Plant {
         };
         self.model = self.base_model.clone();
         Some(released)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_thrust_loss_from_the_start_stays_under_later_fault_scales_and_nonsense_is_ignored() {
+        let mut p = Plant::new(VehicleParams::default(), EnvironmentParams::default()).unwrap();
+        let k0 = p.params().rotors.k_f;
+        p.set_rotor_thrust_loss(0.1);
+        assert!((p.params().rotors.k_f - 0.9 * k0).abs() < 1e-15);
+        p.set_rotor_thrust_scale(0.5);
+        assert!((p.params().rotors.k_f - 0.45 * k0).abs() < 1e-15);
+        p.set_rotor_thrust_scale(1.0);
+        assert!((p.params().rotors.k_f - 0.9 * k0).abs() < 1e-15);
+        for bad in [f64::NAN, -0.1, 0.6] {
+            p.set_rotor_thrust_loss(bad);
+            assert!((p.params().rotors.k_f - 0.9 * k0).abs() < 1e-15, "{bad}");
+        }
     }
 }

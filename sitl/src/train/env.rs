@@ -697,6 +697,8 @@ fn hover_scenario(cfg: &EnvConfig) -> Scenario {
         },
         payload: vec![],
         wind: Default::default(),
+        plant: Default::default(),
+        randomize: Default::default(),
         mocap: cfg.mocap.clone(),
         autopilot: cfg.autopilot.clone(),
         score: ScoreSpec::default(),

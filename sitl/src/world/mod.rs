@@ -385,7 +385,11 @@ impl SimWorld {
         let fault_schedule = cfg.faults;
         let vehicle_body = cfg.vehicle_body.clone();
         let seed = cfg.seed.unwrap_or(sc.seed);
-        let mut params = sc.vehicle_params()?;
+        // The seed's draws of the scenario's [randomize] table: the world flown (the
+        // companion is built from the nominal scenario and is told none of it).
+        let (drawn, _) = sc.for_seed(seed)?;
+        let sc = &drawn;
+        let mut params = sc.plant_params()?;
         if let Some(m) = cfg.quad_mass_kg {
             params.quad.mass_kg = m;
             params
@@ -396,7 +400,7 @@ impl SimWorld {
             wind: sc.wind.clone(),
             ..EnvironmentParams::default()
         };
-        let plant = Plant::new(params, env)?;
+        let mut plant = Plant::new(params, env)?;
         let eta0 = plant.state().eta_rad;
 
         // The servo bus on a pty, driving the plant's joints.
@@ -410,6 +414,8 @@ impl SimWorld {
 
         // The autopilot flying the plant on the simulated clock.
         let mut vcfg = PlantVehicleConfig::for_plant(&plant);
+        // After the mixer's config is taken: the autopilot is not told of a thrust loss.
+        plant.set_rotor_thrust_loss(sc.plant.thrust_loss);
         vcfg.inner.path = sc.autopilot.attitude;
         // The firmware's own cascade is the personality's: ArduPilot's attitude controller
         // for the ArduPilot personality (`inner::ardupilot_att`).
@@ -589,7 +595,7 @@ impl SimWorld {
             rate_hz: m.rate_hz,
             latency_s: m.latency_s,
             substep_s: 1.0 / sc.plant_rate_hz,
-            scenario: sc,
+            scenario: sc.clone(),
             pacing: cfg.pacing,
             next_frame: 0,
             history: VecDeque::new(),
