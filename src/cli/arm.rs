@@ -1,4 +1,6 @@
-//! `osprey arm check` and `osprey arm move`: the servo bus from the bench.
+//! `osprey arm check` and `osprey arm move`: the servo bus from the bench. `osprey arm
+//! runtime`: where the arm policy's ONNX Runtime library comes from (provisioning it into
+//! the cache if it is not there: `osprey::arm::ort_runtime`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -39,6 +41,10 @@ pub enum ArmCmd {
         #[arg(long)]
         release: bool,
     },
+    /// Find the ONNX Runtime library the arm policy runs on (ORT_DYLIB_PATH, else the
+    /// cache, else provision it into the cache), load it, and print its path. Exits 1 naming
+    /// what is missing. Run it once on a vehicle or in an image build to have it in place.
+    Runtime,
 }
 
 #[derive(Debug, Args)]
@@ -78,7 +84,26 @@ pub fn run(cmd: ArmCmd) -> anyhow::Result<ExitCode> {
             wait_s,
             release,
         } => move_to(&bus, joints, velocity, wait_s, release),
+        ArmCmd::Runtime => runtime(),
     }
+}
+
+fn runtime() -> anyhow::Result<ExitCode> {
+    use osprey::arm::ort_runtime;
+    if let Err(e) = ort_runtime::environment() {
+        eprintln!("error: {e}");
+        return Ok(ExitCode::from(super::EXIT_RUNTIME));
+    }
+    let Some((path, source)) = ort_runtime::loaded_library() else {
+        eprintln!("error: ONNX Runtime reported loaded, but no library path was recorded");
+        return Ok(ExitCode::from(super::EXIT_RUNTIME));
+    };
+    println!(
+        "ONNX Runtime {} from {} ({source:?})",
+        ort_runtime::ORT_VERSION,
+        path.display()
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 fn load(bus: &BusArgs) -> anyhow::Result<(ArmConfig, PathBuf, u32)> {

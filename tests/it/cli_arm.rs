@@ -143,3 +143,52 @@ fn move_rejects_a_malformed_joint_list() {
         text(&o.stderr)
     );
 }
+
+/// `osprey arm runtime`: the library the policy runs on, from where it came; an explicit
+/// ORT_DYLIB_PATH that names no file is an error naming it (never silently replaced).
+#[test]
+fn runtime_names_the_library_or_the_bad_path() {
+    let bin = env!("CARGO_BIN_EXE_osprey");
+    let o = Command::new(bin)
+        .args(["arm", "runtime"])
+        .env_remove("ORT_DYLIB_PATH")
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        out.contains("ONNX Runtime 1.") && out.contains("libonnxruntime.so"),
+        "{out}"
+    );
+    // The file it found, given explicitly, is taken as given.
+    let path = out
+        .split(" from ")
+        .nth(1)
+        .unwrap()
+        .split(" (")
+        .next()
+        .unwrap();
+    let o = Command::new(bin)
+        .args(["arm", "runtime"])
+        .env("ORT_DYLIB_PATH", path)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("(EnvVar)"));
+    let o = Command::new(bin)
+        .args(["arm", "runtime"])
+        .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("ORT_DYLIB_PATH=/nonexistent/libonnxruntime.so"),
+        "{err}"
+    );
+}
