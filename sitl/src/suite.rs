@@ -63,7 +63,7 @@ pub enum MergeError {
     #[error("{path}: not a suite's flights.json: {message}")]
     Parse { path: String, message: String },
     #[error(
-        "{path} is shard {index}/{count} of plan {plan}, {first} of plan {first_plan}: the shards come from different suites, seeds or checks"
+        "{path} is shard {index}/{count} of plan {plan}, {first} of plan {first_plan}: the shards come from different suites, seeds, checks, sweeps or builds"
     )]
     PlanMismatch {
         path: String,
@@ -292,38 +292,48 @@ pub fn plan_id(how: &str, flights: &[(&Scenario, u64)], extra: &[Expectation]) -
     format!("{h:016x}")
 }
 
-/// Combine the shard records into the whole suite's flights, after checking that they are
-/// the N shards of one plan, each once and complete.
-pub fn merge(records: &[(String, ShardRecord)]) -> Result<Vec<SuiteFlight>, MergeError> {
-    let Some((first_path, first)) = records.first() else {
+/// What [`check_parts`] needs of a part (a suite shard's `flights.json`, or a tune shard).
+#[derive(Debug, Clone)]
+pub struct PartHeader {
+    pub path: String,
+    pub plan: String,
+    pub planned: usize,
+    pub shard: Shard,
+    /// Flights the part holds.
+    pub held: usize,
+}
+
+/// Check that `parts` are the N shards of one plan, each once and complete.
+pub fn check_parts(parts: &[PartHeader]) -> Result<(), MergeError> {
+    let Some(first) = parts.first() else {
         return Err(MergeError::Empty);
     };
     let count = first.shard.count;
     let mut seen: Vec<Option<&str>> = vec![None; count];
-    for (path, r) in records {
-        if r.shard.count != count {
+    for p in parts {
+        if p.shard.count != count {
             return Err(MergeError::CountMismatch {
-                path: path.clone(),
-                count: r.shard.count,
-                first: first_path.clone(),
+                path: p.path.clone(),
+                count: p.shard.count,
+                first: first.path.clone(),
                 first_count: count,
             });
         }
-        if r.plan != first.plan || r.planned != first.planned {
+        if p.plan != first.plan || p.planned != first.planned {
             return Err(MergeError::PlanMismatch {
-                path: path.clone(),
-                index: r.shard.index,
+                path: p.path.clone(),
+                index: p.shard.index,
                 count,
-                plan: r.plan.clone(),
-                first: first_path.clone(),
+                plan: p.plan.clone(),
+                first: first.path.clone(),
                 first_plan: first.plan.clone(),
             });
         }
-        let i = r.shard.index;
+        let i = p.shard.index;
         let slot = seen
             .get_mut(i.wrapping_sub(1))
             .ok_or_else(|| MergeError::Parse {
-                path: path.clone(),
+                path: p.path.clone(),
                 message: format!("shard {i}/{count} is out of range"),
             })?;
         if let Some(a) = slot {
@@ -331,17 +341,17 @@ pub fn merge(records: &[(String, ShardRecord)]) -> Result<Vec<SuiteFlight>, Merg
                 index: i,
                 count,
                 a: a.to_string(),
-                b: path.clone(),
+                b: p.path.clone(),
             });
         }
-        *slot = Some(path);
-        let expected = (0..r.planned).filter(|&k| r.shard.takes(k)).count();
-        if r.flights.len() != expected {
+        *slot = Some(&p.path);
+        let expected = (0..p.planned).filter(|&k| p.shard.takes(k)).count();
+        if p.held != expected {
             return Err(MergeError::Incomplete {
-                path: path.clone(),
+                path: p.path.clone(),
                 index: i,
                 count,
-                got: r.flights.len(),
+                got: p.held,
                 expected,
             });
         }
@@ -352,6 +362,23 @@ pub fn merge(records: &[(String, ShardRecord)]) -> Result<Vec<SuiteFlight>, Merg
             count,
         });
     }
+    Ok(())
+}
+
+/// Combine the shard records into the whole suite's flights, after checking that they are
+/// the N shards of one plan, each once and complete.
+pub fn merge(records: &[(String, ShardRecord)]) -> Result<Vec<SuiteFlight>, MergeError> {
+    let headers: Vec<PartHeader> = records
+        .iter()
+        .map(|(path, r)| PartHeader {
+            path: path.clone(),
+            plan: r.plan.clone(),
+            planned: r.planned,
+            shard: r.shard,
+            held: r.flights.len(),
+        })
+        .collect();
+    check_parts(&headers)?;
     Ok(records
         .iter()
         .flat_map(|(_, r)| r.flights.iter().cloned())

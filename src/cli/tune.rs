@@ -15,7 +15,7 @@
 //! `ardupilot-sitl:PATH` (real firmware), so the gains are tuned on the inner loop the
 //! vehicle really has. Every flight's log goes to `--out-dir`/flights.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
@@ -26,7 +26,44 @@ use osprey_sitl::tune::{self, Centre, Report, SettingScore, SweepSpec, identify}
 use super::EXIT_USAGE;
 
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct TuneArgs {
+    #[command(subcommand)]
+    pub command: Option<TuneCommand>,
+    #[command(flatten)]
+    pub sweep: SweepArgs,
+    /// Fly only shard I of N of one stage (round-robin over its flights) and write
+    /// tune-part.json to --out-dir, for `osprey tune merge`. Stage 1 (the bounds grid)
+    /// without --stage1.
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
+    /// With --shard: fly stage 2 (the gains at stage 1's best bounds), planned from this
+    /// merged stage 1 (`osprey tune merge` of the stage-1 shards writes it).
+    #[arg(long, value_name = "tune-stage1.json", requires = "shard")]
+    pub stage1: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum TuneCommand {
+    /// Combine every shard of one stage (`osprey tune --shard I/N`, each with its own
+    /// --out-dir), given the options they flew with: stage 1's shards into
+    /// --out-dir/tune-stage1.json (then fly stage 2's shards with --stage1 FILE), stage 2's
+    /// into tune.csv, tune-heatmap.svg and the summary — the unsharded sweep's, byte for byte
+    /// in the CSV. Exit 2 if the parts are not every shard of one stage of that sweep.
+    Merge(TuneMergeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct TuneMergeArgs {
+    /// The shards' --out-dir directories (or their tune-part.json files).
+    #[arg(required = true, value_name = "DIR")]
+    pub dirs: Vec<PathBuf>,
+    #[command(flatten)]
+    pub sweep: SweepArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct SweepArgs {
     /// Centre the sweep on the mass and disturbance level identified in this flight log.
     #[arg(long, value_name = "FLIGHT.mcap")]
     pub from_log: Option<PathBuf>,
@@ -59,7 +96,185 @@ pub struct TuneArgs {
     pub autopilot: Option<String>,
 }
 
+/// A sweep ready to fly: its spec, base config, the notes for the summary, the job count.
+struct Prepared {
+    spec: tune::SweepSpec,
+    base: Config,
+    notes: Vec<String>,
+    jobs: Option<usize>,
+}
+
 pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
+    if let Some(TuneCommand::Merge(m)) = &args.command {
+        return merge(m);
+    }
+    let p = match prepare(&args.sweep)? {
+        Ok(p) => p,
+        Err(code) => return Ok(code),
+    };
+    let sweep = &args.sweep;
+    let Some(shard) = &args.shard else {
+        let bar = progress_bar(p.spec.total_runs());
+        let report = tune::sweep(p.spec, &p.base, p.jobs, &|| bar.inc(1))?;
+        bar.finish_and_clear();
+        return write_report(sweep, &report, &p.notes);
+    };
+    let shard = match tune::Shard::parse(shard) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
+    let stage1 = match &args.stage1 {
+        None => None,
+        Some(f) => match read_part(f) {
+            Ok((_, part)) if part.stage == 1 && part.shard == tune::Shard::WHOLE => {
+                if part.plan != tune::plan_id(&p.spec, &p.base) {
+                    eprintln!(
+                        "error: {} is stage 1 of another sweep (plan {}): fly stage 2 with the options stage 1 flew with",
+                        f.display(),
+                        part.plan
+                    );
+                    return Ok(ExitCode::from(EXIT_USAGE));
+                }
+                Some(part.runs.into_iter().map(|(_, r)| r).collect())
+            }
+            Ok(_) => {
+                eprintln!(
+                    "error: {}: not a merged stage 1 (merge the stage-1 shards with `osprey tune merge` first)",
+                    f.display()
+                );
+                return Ok(ExitCode::from(EXIT_USAGE));
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                return Ok(ExitCode::from(EXIT_USAGE));
+            }
+        },
+    };
+    let bar = progress_bar(0);
+    let part = tune::sweep_part(&p.spec, &p.base, p.jobs, shard, stage1, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    std::fs::create_dir_all(&sweep.out_dir)
+        .with_context(|| format!("creating {}", sweep.out_dir.display()))?;
+    let path = sweep.out_dir.join(tune::PART_FILE);
+    std::fs::write(&path, serde_json::to_string(&part)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    println!(
+        "osprey tune: stage {} shard {shard}: {} of the stage's {} flights in {:.1} s wall; wrote {}",
+        part.stage,
+        part.runs.len(),
+        part.planned,
+        part.wall_s,
+        path.display()
+    );
+    println!(
+        "next: `osprey tune merge DIR…` of every stage-{} shard's --out-dir, with these options",
+        part.stage
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `osprey tune merge DIR…`: one stage's shards, checked, combined.
+fn merge(m: &TuneMergeArgs) -> anyhow::Result<ExitCode> {
+    let p = match prepare(&m.sweep)? {
+        Ok(p) => p,
+        Err(code) => return Ok(code),
+    };
+    let parts = match m
+        .dirs
+        .iter()
+        .map(|d| read_part(d))
+        .collect::<Result<Vec<_>, _>>()
+    {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(EXIT_USAGE));
+        }
+    };
+    match tune::merge_parts(&p.spec, &p.base, &parts) {
+        Err(e) => {
+            eprintln!("error: {e}");
+            Ok(ExitCode::from(EXIT_USAGE))
+        }
+        Ok(tune::Merged::Stage1 { part, best_bounds }) => {
+            std::fs::create_dir_all(&m.sweep.out_dir)
+                .with_context(|| format!("creating {}", m.sweep.out_dir.display()))?;
+            let path = m.sweep.out_dir.join(tune::STAGE1_FILE);
+            std::fs::write(&path, serde_json::to_string(&part)? + "\n")
+                .with_context(|| format!("writing {}", path.display()))?;
+            println!(
+                "osprey tune: stage 1 merged from {} shards ({} flights): best bounds [{}, {}] kg; wrote {}",
+                parts.len(),
+                part.runs.len(),
+                best_bounds.mass_min_kg,
+                best_bounds.mass_max_kg,
+                path.display()
+            );
+            println!(
+                "next: stage 2's shards, `osprey tune --shard I/N --stage1 {} …` with these options, then merge them",
+                path.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Ok(tune::Merged::Report(report)) => write_report(&m.sweep, &report, &p.notes),
+    }
+}
+
+/// A part file: DIR/tune-part.json, or the file named.
+fn read_part(path: &Path) -> Result<(String, tune::TunePart), String> {
+    let file = if path.is_dir() {
+        path.join(tune::PART_FILE)
+    } else {
+        path.to_path_buf()
+    };
+    let shown = file.display().to_string();
+    let text = std::fs::read_to_string(&file).map_err(|e| format!("cannot read {shown}: {e}"))?;
+    let part: tune::TunePart = serde_json::from_str(&text)
+        .map_err(|e| format!("{shown}: not an osprey tune part: {e}"))?;
+    if part.format != 1 {
+        return Err(format!(
+            "{shown}: format {} (this build reads 1)",
+            part.format
+        ));
+    }
+    Ok((shown, part))
+}
+
+fn progress_bar(total: usize) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} flights ({eta} left)",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar
+}
+
+/// tune.csv, tune-heatmap.svg and the summary of a finished sweep.
+fn write_report(
+    args: &SweepArgs,
+    report: &tune::Report,
+    notes: &[String],
+) -> anyhow::Result<ExitCode> {
+    std::fs::create_dir_all(&args.out_dir)
+        .with_context(|| format!("creating {}", args.out_dir.display()))?;
+    let csv = args.out_dir.join("tune.csv");
+    let svg = args.out_dir.join("tune-heatmap.svg");
+    std::fs::write(&csv, report.csv()).with_context(|| format!("writing {}", csv.display()))?;
+    std::fs::write(&svg, report.heatmap_svg())
+        .with_context(|| format!("writing {}", svg.display()))?;
+    print!("{}", summary(report, args.top, notes));
+    println!("wrote {} and {}", csv.display(), svg.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The sweep the options describe (or the usage error's exit code, already reported).
+fn prepare(args: &SweepArgs) -> anyhow::Result<Result<Prepared, ExitCode>> {
     let mut notes = Vec::new();
     let backend = match args.autopilot.as_deref().map(super::sitl::parse_autopilot) {
         None => tune::Backend::Fast,
@@ -70,7 +285,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         }),
         Some(Err(e)) => {
             eprintln!("error: --autopilot {e}");
-            return Ok(ExitCode::from(EXIT_USAGE));
+            return Ok(Err(ExitCode::from(EXIT_USAGE)));
         }
     };
     let identified = match &args.from_log {
@@ -79,14 +294,14 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
                 Ok(l) => l,
                 Err(e) => {
                     eprintln!("error: {e}");
-                    return Ok(ExitCode::from(EXIT_USAGE));
+                    return Ok(Err(ExitCode::from(EXIT_USAGE)));
                 }
             };
             match identify::identify(&log) {
                 Ok(id) => Some(id),
                 Err(e) => {
                     eprintln!("error: {}: {e}", path.display());
-                    return Ok(ExitCode::from(EXIT_USAGE));
+                    return Ok(Err(ExitCode::from(EXIT_USAGE)));
                 }
             }
         }
@@ -124,7 +339,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         eprintln!(
             "error: vehicle mass {mass} kg: must be above the arm's {arm_mass:.2} kg + 0.1 kg and below 20 kg"
         );
-        return Ok(ExitCode::from(EXIT_USAGE));
+        return Ok(Err(ExitCode::from(EXIT_USAGE)));
     }
     let quad_mass = ((mass - sim_mass).abs() > 1e-9).then_some(mass - arm_mass);
     let mut centre = Centre::new(mass, &base.position, source);
@@ -146,7 +361,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         Ok(s) => s,
         Err(e) => {
             eprintln!("error: {e}");
-            return Ok(ExitCode::from(EXIT_USAGE));
+            return Ok(Err(ExitCode::from(EXIT_USAGE)));
         }
     };
     // Real firmware: one instance at a time by default (each takes a core or more of its
@@ -156,28 +371,12 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         _ => args.jobs,
     };
     spec.backend = backend;
-    let total = spec.total_runs();
-    let bar = indicatif::ProgressBar::new(total as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} flights ({eta} left)",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
-    let report = tune::sweep(spec, &base, jobs, &|| bar.inc(1))?;
-    bar.finish_and_clear();
-
-    std::fs::create_dir_all(&args.out_dir)
-        .with_context(|| format!("creating {}", args.out_dir.display()))?;
-    let csv = args.out_dir.join("tune.csv");
-    let svg = args.out_dir.join("tune-heatmap.svg");
-    std::fs::write(&csv, report.csv()).with_context(|| format!("writing {}", csv.display()))?;
-    std::fs::write(&svg, report.heatmap_svg())
-        .with_context(|| format!("writing {}", svg.display()))?;
-    print!("{}", summary(&report, args.top, &notes));
-    println!("wrote {} and {}", csv.display(), svg.display());
-    Ok(ExitCode::SUCCESS)
+    Ok(Ok(Prepared {
+        spec,
+        base,
+        notes,
+        jobs,
+    }))
 }
 
 fn setting_line(s: &SettingScore) -> String {

@@ -246,3 +246,89 @@ fn given_an_unknown_autopilot_when_tuned_then_it_is_a_usage_error_naming_the_cho
         assert!(!d.join("tune.csv").exists(), "{bad}: nothing flown");
     }
 }
+
+/// `--shard I/N` and `osprey tune merge` (issue [campaigns]): stage 1 in three shards,
+/// merged; stage 2 in three shards planned from that merge, merged: the unsharded sweep's
+/// tune.csv and heatmap, byte for byte. Parts of another sweep, a missing shard, or a
+/// stage 2 planned from another stage 1 are refused (exit 2), named.
+#[test]
+fn given_a_sweep_flown_in_shards_when_merged_then_the_csv_is_the_unsharded_ones() {
+    let q = ["--quick", "--duration-s", "20"];
+    let run = |extra: &[&str], out: &Path| {
+        let mut a = vec!["tune"];
+        a.extend_from_slice(&q);
+        a.extend_from_slice(extra);
+        a.extend(["--out-dir", out.to_str().unwrap()]);
+        osprey(&a)
+    };
+    let whole = dir("whole");
+    assert_eq!(run(&[], &whole).status.code(), Some(0));
+    let merge = |dirs: &[PathBuf], out: &Path| {
+        let mut a = vec!["tune", "merge"];
+        let names: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
+        a.extend(names.iter().map(String::as_str));
+        a.extend_from_slice(&q);
+        a.extend(["--out-dir", out.to_str().unwrap()]);
+        osprey(&a)
+    };
+    let s1: Vec<PathBuf> = (1..=3).map(|i| dir(&format!("s1-{i}"))).collect();
+    for (i, d) in s1.iter().enumerate() {
+        let o = run(&["--shard", &format!("{}/3", i + 1)], d);
+        assert_eq!(o.status.code(), Some(0));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("stage 1 shard"));
+    }
+    // Two of three: refused.
+    let m1 = dir("m1");
+    let o = merge(&s1[..2], &m1);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("shard 3/3 is missing"));
+    let o = merge(&s1, &m1);
+    assert_eq!(o.status.code(), Some(0));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("stage 1 merged from 3 shards"), "{out}");
+    let stage1 = m1.join("tune-stage1.json");
+    assert!(stage1.exists());
+    let s2: Vec<PathBuf> = (1..=3).map(|i| dir(&format!("s2-{i}"))).collect();
+    for (i, d) in s2.iter().enumerate() {
+        let o = run(
+            &[
+                "--shard",
+                &format!("{}/3", i + 1),
+                "--stage1",
+                stage1.to_str().unwrap(),
+            ],
+            d,
+        );
+        assert_eq!(o.status.code(), Some(0));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("stage 2 shard"));
+    }
+    let m2 = dir("m2");
+    let o = merge(&s2, &m2);
+    assert_eq!(o.status.code(), Some(0));
+    for f in ["tune.csv", "tune-heatmap.svg"] {
+        assert_eq!(
+            std::fs::read(whole.join(f)).unwrap(),
+            std::fs::read(m2.join(f)).unwrap(),
+            "{f} of the merged shards differs from the unsharded sweep's"
+        );
+    }
+    // A stage-1 shard among stage-2 ones, or the same shards merged under other options.
+    let o = merge(
+        &[s2[0].clone(), s2[1].clone(), s1[2].clone()],
+        &dir("mixed"),
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("merge one stage at a time"));
+    let o = osprey(&[
+        "tune",
+        "merge",
+        s2[0].to_str().unwrap(),
+        s2[1].to_str().unwrap(),
+        s2[2].to_str().unwrap(),
+        "--quick",
+        "--duration-s",
+        "21",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("merge with the options"));
+}

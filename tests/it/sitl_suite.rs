@@ -234,7 +234,7 @@ fn given_four_shards_then_merge_gives_the_unsharded_suite_json_byte_for_byte() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("different suites, seeds or checks"), "{err}");
+    assert!(err.contains("different suites, seeds, checks"), "{err}");
     // --shard without a suite is a usage error.
     let o = osprey(&["sitl", "--fast", "--shard", "1/2"]);
     assert_eq!(o.status.code(), Some(2));

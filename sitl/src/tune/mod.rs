@@ -43,6 +43,18 @@
 //!
 //! Everything is deterministic: same spec and config → same costs (wall times aside).
 //!
+//! # Sharding (`osprey tune --shard I/N`, `osprey tune merge`)
+//!
+//! Stage 2 is planned from stage 1's result, so a sharded sweep takes two rounds: the shards
+//! of stage 1 ([`sweep_part`] without stage-1 runs), their merge ([`merge_parts`]: the whole
+//! stage 1, which names the best bounds), the shards of stage 2 planned from that merged
+//! stage 1, and their merge: the [`Report`] the unsharded [`sweep`] gives (its CSV byte for
+//! byte: every flight is deterministic and scored the same wherever it flew). Within a
+//! stage, shard I of N flies the flights `k` (settings-major: setting `k / cases`, case
+//! `k mod cases`) with `k mod N = I − 1`. Every part carries a fingerprint of the plan
+//! ([`plan_id`]: the sweep as specified and the base config), and merge refuses parts of
+//! different plans, a missing or repeated shard, or an incomplete one.
+//!
 //! # What flies the cases ([`Backend`])
 //!
 //! By default the fast SITL: the plant and the companion's core in one process, with the
@@ -491,7 +503,7 @@ impl SweepSpec {
 }
 
 /// What one flight scored.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct RunScore {
     pub pos_rms_m: f64,
     pub pos_rms_pickdrop_m: Option<f64>,
@@ -836,72 +848,314 @@ pub fn sweep(
     let pool = builder
         .build()
         .map_err(|e| TuneError::Pool(e.to_string()))?;
-    let truth = spec.true_masses_kg();
-    let fly_all = |settings: &[(Setting, Stage)]| -> Vec<SettingScore> {
-        let jobs: Vec<(usize, usize)> = (0..settings.len())
-            .flat_map(|s| (0..spec.cases.len()).map(move |c| (s, c)))
-            .collect();
-        let results: Vec<Result<RunScore, String>> = pool.install(|| {
-            jobs.par_iter()
-                .map(|&(s, c)| {
-                    let r = fly(&spec, base, &settings[s].0, &spec.cases[c]);
-                    progress();
-                    r
-                })
-                .collect()
-        });
-        let mut it = results.into_iter();
-        settings
-            .iter()
-            .map(|&(setting, stage)| {
-                let runs: Vec<_> = it.by_ref().take(spec.cases.len()).collect();
-                SettingScore::new(setting, stage, runs, &truth)
-            })
-            .collect()
-    };
+    let s1 = stage1_settings(&spec);
+    let runs1 = fly_part(&spec, base, &pool, &s1, Shard::WHOLE, progress);
+    let stage1 = scores(&spec, &s1, strip(runs1));
+    let s2 = stage2_settings(&spec, &stage1)?;
+    let runs2 = fly_part(&spec, base, &pool, &s2, Shard::WHOLE, progress);
+    let stage2 = scores(&spec, &s2, strip(runs2));
+    Ok(report(
+        spec,
+        stage1,
+        stage2,
+        started.elapsed().as_secs_f64(),
+        pool.current_num_threads(),
+    ))
+}
 
-    let s1: Vec<(Setting, Stage)> = {
-        let all = spec.stage1();
-        let n = all.len();
-        all.into_iter()
-            .enumerate()
-            .map(|(i, s)| {
-                (
-                    s,
-                    if i + 1 == n {
-                        Stage::Paper
-                    } else {
-                        Stage::Bounds
-                    },
-                )
-            })
-            .collect()
-    };
-    let stage1 = fly_all(&s1);
-    let best_bounds = stage1
+/// Stage 1's settings with their stage: the bounds grid, then the paper's bounds.
+fn stage1_settings(spec: &SweepSpec) -> Vec<(Setting, Stage)> {
+    let all = spec.stage1();
+    let n = all.len();
+    all.into_iter()
+        .enumerate()
+        .map(|(i, s)| {
+            (
+                s,
+                if i + 1 == n {
+                    Stage::Paper
+                } else {
+                    Stage::Bounds
+                },
+            )
+        })
+        .collect()
+}
+
+/// Stage 2's settings: the gain grid at stage 1's best bounds.
+fn stage2_settings(
+    spec: &SweepSpec,
+    stage1: &[SettingScore],
+) -> Result<Vec<(Setting, Stage)>, TuneError> {
+    Ok(spec
+        .stage2(&best_bounds(stage1)?)
+        .into_iter()
+        .map(|s| (s, Stage::Gains))
+        .collect())
+}
+
+/// Stage 1's best bounds (at the centre gains): what stage 2 sweeps the gains at.
+fn best_bounds(stage1: &[SettingScore]) -> Result<Setting, TuneError> {
+    stage1
         .iter()
         .filter(|s| s.stage == Stage::Bounds)
         .min_by(|a, b| better(a, b))
         .map(|s| s.setting)
-        .ok_or_else(|| TuneError::Spec("the bounds grid is empty".into()))?;
-    let s2: Vec<(Setting, Stage)> = spec
-        .stage2(&best_bounds)
-        .into_iter()
-        .map(|s| (s, Stage::Gains))
-        .collect();
-    let stage2 = fly_all(&s2);
+        .ok_or_else(|| TuneError::Spec("the bounds grid is empty".into()))
+}
 
+/// Fly `shard`'s flights of `settings` × cases (settings-major index `k`), in parallel.
+fn fly_part(
+    spec: &SweepSpec,
+    base: &Config,
+    pool: &rayon::ThreadPool,
+    settings: &[(Setting, Stage)],
+    shard: Shard,
+    progress: &(dyn Fn() + Sync),
+) -> Vec<(usize, Result<RunScore, String>)> {
+    let n_cases = spec.cases.len();
+    let jobs: Vec<usize> = (0..settings.len() * n_cases)
+        .filter(|&k| shard.takes(k))
+        .collect();
+    pool.install(|| {
+        jobs.par_iter()
+            .map(|&k| {
+                let r = fly(
+                    spec,
+                    base,
+                    &settings[k / n_cases].0,
+                    &spec.cases[k % n_cases],
+                );
+                progress();
+                (k, r)
+            })
+            .collect()
+    })
+}
+
+fn strip(runs: Vec<(usize, Result<RunScore, String>)>) -> Vec<Result<RunScore, String>> {
+    runs.into_iter().map(|(_, r)| r).collect()
+}
+
+/// Every setting's score from its stage's flights (all of them, in index order).
+fn scores(
+    spec: &SweepSpec,
+    settings: &[(Setting, Stage)],
+    runs: Vec<Result<RunScore, String>>,
+) -> Vec<SettingScore> {
+    let truth = spec.true_masses_kg();
+    let mut it = runs.into_iter();
+    settings
+        .iter()
+        .map(|&(setting, stage)| {
+            let runs: Vec<_> = it.by_ref().take(spec.cases.len()).collect();
+            SettingScore::new(setting, stage, runs, &truth)
+        })
+        .collect()
+}
+
+fn report(
+    spec: SweepSpec,
+    stage1: Vec<SettingScore>,
+    stage2: Vec<SettingScore>,
+    wall_s: f64,
+    threads: usize,
+) -> Report {
     let mut ranked: Vec<SettingScore> = stage1.iter().chain(stage2.iter()).cloned().collect();
     ranked.sort_by(better);
     let runs = ranked.len() * spec.cases.len();
-    Ok(Report {
+    Report {
         spec,
         ranked,
         stage1,
         runs,
+        wall_s,
+        threads,
+    }
+}
+
+pub use crate::suite::Shard;
+
+/// One shard's flights of one stage (`tune-part.json`), or a merged stage 1
+/// (`tune-stage1.json`, shard 1/1).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct TunePart {
+    /// Format of this file (1).
+    pub format: u32,
+    /// [`plan_id`] of the sweep.
+    pub plan: String,
+    /// 1 (the bounds grid) or 2 (the gains at stage 1's best bounds).
+    pub stage: u8,
+    pub shard: Shard,
+    /// Flights in the whole stage.
+    pub planned: usize,
+    /// This shard's flights: (index in the stage, what it scored).
+    pub runs: Vec<(usize, Result<RunScore, String>)>,
+    /// Stage 2: the whole stage 1 it was planned from, in index order.
+    #[serde(default)]
+    pub stage1: Vec<Result<RunScore, String>>,
+    /// Wall time of this part's flights, s (not in the CSV).
+    pub wall_s: f64,
+}
+
+/// The file a shard writes in its --out-dir, and the merged stage 1's.
+pub const PART_FILE: &str = "tune-part.json";
+pub const STAGE1_FILE: &str = "tune-stage1.json";
+
+/// A fingerprint of what decides a sweep's flights: the centre, the cases, the grid, the
+/// vehicle, what flies them (not where its logs go), the base config and this build.
+pub fn plan_id(spec: &SweepSpec, base: &Config) -> String {
+    let text = format!(
+        "{}|{:?}|{:?}|{:?}|{:?}|{}|{base:?}",
+        osprey::VERSION,
+        spec.centre,
+        spec.cases.iter().map(|c| &c.scenario).collect::<Vec<_>>(),
+        spec.grid,
+        spec.quad_mass_kg,
+        spec.backend.describe()
+    );
+    let h = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    format!("{h:016x}")
+}
+
+/// Fly one shard of a stage: stage 1 without `stage1`, else stage 2 planned from that whole
+/// merged stage 1 (its flights in index order).
+pub fn sweep_part(
+    spec: &SweepSpec,
+    base: &Config,
+    threads: Option<usize>,
+    shard: Shard,
+    stage1: Option<Vec<Result<RunScore, String>>>,
+    progress: &(dyn Fn() + Sync),
+) -> Result<TunePart, TuneError> {
+    spec.validate()?;
+    let started = Instant::now();
+    let mut builder = rayon::ThreadPoolBuilder::new();
+    if let Some(n) = threads {
+        builder = builder.num_threads(n.max(1));
+    }
+    let pool = builder
+        .build()
+        .map_err(|e| TuneError::Pool(e.to_string()))?;
+    let s1 = stage1_settings(spec);
+    let (stage, settings, stage1) = match stage1 {
+        None => (1, s1, Vec::new()),
+        Some(runs) => {
+            if runs.len() != s1.len() * spec.cases.len() {
+                return Err(TuneError::Spec(format!(
+                    "the merged stage 1 holds {} flights, this sweep's stage 1 has {}",
+                    runs.len(),
+                    s1.len() * spec.cases.len()
+                )));
+            }
+            let scored = scores(spec, &s1, runs.clone());
+            (2, stage2_settings(spec, &scored)?, runs)
+        }
+    };
+    let runs = fly_part(spec, base, &pool, &settings, shard, progress);
+    Ok(TunePart {
+        format: 1,
+        plan: plan_id(spec, base),
+        stage,
+        shard,
+        planned: settings.len() * spec.cases.len(),
+        runs,
+        stage1,
         wall_s: started.elapsed().as_secs_f64(),
-        threads: pool.current_num_threads(),
     })
+}
+
+/// What a merge of parts gives.
+#[derive(Debug)]
+pub enum Merged {
+    /// The whole stage 1 (write it as [`STAGE1_FILE`], then fly stage 2's shards from it).
+    Stage1 {
+        part: TunePart,
+        /// Stage 1's best bounds, which stage 2 sweeps the gains at.
+        best_bounds: Setting,
+    },
+    /// The whole sweep.
+    Report(Box<Report>),
+}
+
+/// Merge every shard of one stage of `spec`'s sweep (checked: one plan, each shard once,
+/// each complete, stage 2's all planned from the same stage 1).
+pub fn merge_parts(
+    spec: &SweepSpec,
+    base: &Config,
+    parts: &[(String, TunePart)],
+) -> Result<Merged, TuneError> {
+    let bad = |m: String| Err(TuneError::Spec(m));
+    let plan = plan_id(spec, base);
+    let Some((first_path, first)) = parts.first() else {
+        return bad("nothing to merge: name the shards' --out-dir directories".into());
+    };
+    for (path, p) in parts {
+        if p.plan != plan {
+            return bad(format!(
+                "{path} is of plan {}, these options give plan {plan}: merge with the options \
+                 the shards flew with (and the same build)",
+                p.plan
+            ));
+        }
+        if p.stage != first.stage {
+            return bad(format!(
+                "{path} is stage {}, {first_path} stage {}: merge one stage at a time",
+                p.stage, first.stage
+            ));
+        }
+        if p.stage == 2 && p.stage1 != first.stage1 {
+            return bad(format!(
+                "{path} and {first_path} were planned from different stage-1 results"
+            ));
+        }
+    }
+    let headers: Vec<crate::suite::PartHeader> = parts
+        .iter()
+        .map(|(path, p)| crate::suite::PartHeader {
+            path: path.clone(),
+            plan: p.plan.clone(),
+            planned: p.planned,
+            shard: p.shard,
+            held: p.runs.len(),
+        })
+        .collect();
+    crate::suite::check_parts(&headers).map_err(|e| TuneError::Spec(e.to_string()))?;
+    let mut runs: Vec<(usize, Result<RunScore, String>)> = parts
+        .iter()
+        .flat_map(|(_, p)| p.runs.iter().cloned())
+        .collect();
+    runs.sort_by_key(|(k, _)| *k);
+    let wall_s: f64 = parts.iter().map(|(_, p)| p.wall_s).sum();
+    let s1 = stage1_settings(spec);
+    if first.stage == 1 {
+        let best_bounds = best_bounds(&scores(spec, &s1, strip(runs.clone())))?;
+        return Ok(Merged::Stage1 {
+            part: TunePart {
+                format: 1,
+                plan,
+                stage: 1,
+                shard: Shard::WHOLE,
+                planned: first.planned,
+                runs,
+                stage1: Vec::new(),
+                wall_s,
+            },
+            best_bounds,
+        });
+    }
+    let stage1 = scores(spec, &s1, first.stage1.clone());
+    let s2 = stage2_settings(spec, &stage1)?;
+    let stage2 = scores(spec, &s2, strip(runs));
+    Ok(Merged::Report(Box::new(report(
+        spec.clone(),
+        stage1,
+        stage2,
+        wall_s,
+        parts.len(),
+    ))))
 }
 
 /// `x` rounded to a multiple of `step`.
