@@ -79,3 +79,17 @@ pub fn exit_code_for(e: &anyhow::Error) -> ExitCode {
         EXIT_RUNTIME
     })
 }
+
+/// The progress bar of `osprey tune` and `osprey sitl --suite` (stderr; hidden when it is not
+/// a terminal).
+pub(crate) fn flights_bar(total: usize) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} flights ({eta} left)",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar
+}

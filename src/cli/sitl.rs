@@ -604,15 +604,7 @@ fn run_suite(
         })
         .max(1);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs).build()?;
-    // The same bar as `osprey tune`'s (stderr; hidden when it is not a terminal).
-    let bar = indicatif::ProgressBar::new(total as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} flights ({eta} left)",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
+    let bar = super::flights_bar(total);
     let started = Instant::now();
     std::fs::create_dir_all(&args.log_dir)?;
     let fly = |i: usize, seed: u64| -> anyhow::Result<Scorecard> {

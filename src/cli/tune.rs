@@ -114,7 +114,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
     };
     let sweep = &args.sweep;
     let Some(shard) = &args.shard else {
-        let bar = progress_bar(p.spec.total_runs());
+        let bar = super::flights_bar(p.spec.total_runs());
         let report = tune::sweep(p.spec, &p.base, p.jobs, &|| bar.inc(1))?;
         bar.finish_and_clear();
         return write_report(sweep, &report, &p.notes);
@@ -153,7 +153,14 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
             }
         },
     };
-    let bar = progress_bar(0);
+    // This shard's share of its stage's flights (stage 1: the bounds grid and the paper's).
+    let n1 = p.spec.stage1().len() * p.spec.cases.len();
+    let stage_total = if stage1.is_some() {
+        p.spec.total_runs().saturating_sub(n1)
+    } else {
+        n1
+    };
+    let bar = super::flights_bar((0..stage_total).filter(|&k| shard.takes(k)).count());
     let part = tune::sweep_part(&p.spec, &p.base, p.jobs, shard, stage1, &|| bar.inc(1))?;
     bar.finish_and_clear();
     std::fs::create_dir_all(&sweep.out_dir)
@@ -241,18 +248,6 @@ fn read_part(path: &Path) -> Result<(String, tune::TunePart), String> {
         ));
     }
     Ok((shown, part))
-}
-
-fn progress_bar(total: usize) -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::new(total as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} flights ({eta} left)",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
-    bar
 }
 
 /// tune.csv, tune-heatmap.svg and the summary of a finished sweep.

@@ -841,13 +841,7 @@ pub fn sweep(
 ) -> Result<Report, TuneError> {
     spec.validate()?;
     let started = Instant::now();
-    let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(n) = threads {
-        builder = builder.num_threads(n.max(1));
-    }
-    let pool = builder
-        .build()
-        .map_err(|e| TuneError::Pool(e.to_string()))?;
+    let pool = worker_pool(threads)?;
     let s1 = stage1_settings(&spec);
     let runs1 = fly_part(&spec, base, &pool, &s1, Shard::WHOLE, progress);
     let stage1 = scores(&spec, &s1, strip(runs1));
@@ -861,6 +855,15 @@ pub fn sweep(
         started.elapsed().as_secs_f64(),
         pool.current_num_threads(),
     ))
+}
+
+/// `threads` workers (`None`: one per core).
+fn worker_pool(threads: Option<usize>) -> Result<rayon::ThreadPool, TuneError> {
+    let mut builder = rayon::ThreadPoolBuilder::new();
+    if let Some(n) = threads {
+        builder = builder.num_threads(n.max(1));
+    }
+    builder.build().map_err(|e| TuneError::Pool(e.to_string()))
 }
 
 /// Stage 1's settings with their stage: the bounds grid, then the paper's bounds.
@@ -1032,13 +1035,7 @@ pub fn sweep_part(
 ) -> Result<TunePart, TuneError> {
     spec.validate()?;
     let started = Instant::now();
-    let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(n) = threads {
-        builder = builder.num_threads(n.max(1));
-    }
-    let pool = builder
-        .build()
-        .map_err(|e| TuneError::Pool(e.to_string()))?;
+    let pool = worker_pool(threads)?;
     let s1 = stage1_settings(spec);
     let (stage, settings, stage1) = match stage1 {
         None => (1, s1, Vec::new()),
