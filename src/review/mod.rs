@@ -743,7 +743,7 @@ fn figures(d: &FlightLogData) -> Vec<Fig> {
     let mut evs: Vec<(f64, u8, String)> = Vec::new();
     let mut bands: Vec<(f64, f64, u8, String)> = Vec::new();
     for (i, e, total, k) in event_kinds(d) {
-        let text = format!("[{}] {}", e.name, e.message);
+        let text = format!("[{}] {}", e.name, readable(&e.message));
         if total > 2 * EVENTS_SHOWN && i > EVENTS_SHOWN && i <= total - EVENTS_SHOWN {
             // One bar for the run in the middle, from its first to its last event.
             match bands.iter_mut().find(|b| b.3 == k) {
@@ -772,6 +772,81 @@ fn figures(d: &FlightLogData) -> Vec<Fig> {
     figs
 }
 
+/// An autopilot event as words. Logs written before the flight log said them in words hold
+/// the link event's debug form (`ModeChanged { from: Some(Mode { profile: Px4, custom_mode:
+/// 196608 }), to: … }`); those are read back into the same words the runtime now writes
+/// ("mode POSCTL → OFFBOARD", "WARNING: text"). Anything else is returned as it is.
+pub fn readable(message: &str) -> std::borrow::Cow<'_, str> {
+    use crate::config::AutopilotProfile;
+    use crate::io::mavlink::modes::Mode;
+    use crate::io::mavlink::status::LinkEvent;
+    use std::borrow::Cow;
+    let modes = |text: &str| -> Vec<Mode> {
+        let mut out = Vec::new();
+        let mut rest = text;
+        while let Some(i) = rest.find("profile: ") {
+            rest = &rest[i + 9..];
+            let profile = if rest.starts_with("Px4") {
+                AutopilotProfile::Px4
+            } else if rest.starts_with("Ardupilot") {
+                AutopilotProfile::Ardupilot
+            } else {
+                return Vec::new();
+            };
+            let Some(j) = rest.find("custom_mode: ") else {
+                return Vec::new();
+            };
+            rest = &rest[j + 13..];
+            let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+            let Ok(custom_mode) = digits.parse() else {
+                return Vec::new();
+            };
+            out.push(Mode {
+                profile,
+                custom_mode,
+            });
+        }
+        out
+    };
+    let event = if let Some(rest) = message.strip_prefix("ModeChanged {") {
+        let m = modes(rest);
+        match (rest.trim_start().starts_with("from: None"), m.as_slice()) {
+            (true, [to]) => Some(LinkEvent::ModeChanged {
+                from: None,
+                to: *to,
+            }),
+            (false, [from, to]) => Some(LinkEvent::ModeChanged {
+                from: Some(*from),
+                to: *to,
+            }),
+            _ => None,
+        }
+    } else if let Some(rest) = message.strip_prefix("StatusText { severity: ") {
+        let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+        let text = rest
+            .split_once("text: \"")
+            .and_then(|(_, t)| t.strip_suffix("\" }"));
+        match (digits.parse::<u8>(), text) {
+            (Ok(severity), Some(t)) => Some(LinkEvent::StatusText {
+                severity,
+                text: t.replace("\\\"", "\"").replace("\\\\", "\\"),
+            }),
+            _ => None,
+        }
+    } else {
+        match message {
+            "ArmedChanged { armed: true }" => Some(LinkEvent::ArmedChanged { armed: true }),
+            "ArmedChanged { armed: false }" => Some(LinkEvent::ArmedChanged { armed: false }),
+            "HeartbeatRegained" => Some(LinkEvent::HeartbeatRegained),
+            _ => None,
+        }
+    };
+    match event {
+        Some(e) => Cow::Owned(e.to_string()),
+        None => Cow::Borrowed(message),
+    }
+}
+
 /// Every event with its index among events of its kind (1-based), that kind's count and
 /// the kind's text: events of one kind (same level, source and text but for its numbers),
 /// e.g. the 20 Hz arm tasks of a SITL mission, are shown by their first and last few.
@@ -780,7 +855,7 @@ fn event_kinds(d: &FlightLogData) -> Vec<(usize, &crate::log::channels::LogMsg, 
         // Each number (digits and their point) becomes one `#`.
         let mut text = String::new();
         let mut in_num = false;
-        for c in e.message.chars() {
+        for c in readable(&e.message).chars() {
             let digit = c.is_ascii_digit() || (in_num && c == '.');
             if digit && !in_num {
                 text.push('#');
@@ -1005,7 +1080,7 @@ pub fn report_html(
                 "<tr><td class=\"num\">{:.3}</td><td>{lvl}</td><td>{}</td><td>{}</td></tr>",
                 e.t_s,
                 esc(&e.name),
-                esc(&e.message)
+                esc(&readable(&e.message))
             );
         }
         h.push_str("</table>");
@@ -1064,4 +1139,42 @@ pub fn report_html(
     );
     let _ = write!(h, "<script>{SCRIPT}</script></body></html>");
     h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::readable;
+
+    #[test]
+    fn events_of_older_logs_read_back_into_the_words_the_runtime_now_writes() {
+        for (logged, words) in [
+            (
+                "ModeChanged { from: Some(Mode { profile: Px4, custom_mode: 196608 }), to: Mode { profile: Px4, custom_mode: 393216 } }",
+                "mode POSCTL → OFFBOARD",
+            ),
+            (
+                "ModeChanged { from: Some(Mode { profile: Ardupilot, custom_mode: 20 }), to: Mode { profile: Ardupilot, custom_mode: 9 } }",
+                "mode GUIDED_NOGPS → LAND",
+            ),
+            (
+                "ModeChanged { from: None, to: Mode { profile: Px4, custom_mode: 50593792 } }",
+                "mode AUTO.LOITER",
+            ),
+            (
+                "StatusText { severity: 4, text: \"Failsafe enabled: \\\"no offboard\\\"\" }",
+                "WARNING: Failsafe enabled: \"no offboard\"",
+            ),
+            ("ArmedChanged { armed: false }", "disarmed"),
+        ] {
+            assert_eq!(readable(logged), words);
+        }
+        // Anything else, and anything malformed, is left as it is.
+        for other in [
+            "guard latched LAND",
+            "ModeChanged { from: Some(Mode { profile: Px5, custom_mode: 1 }) }",
+            "StatusText { severity: x, text: \"a\" }",
+        ] {
+            assert_eq!(readable(other), other);
+        }
+    }
 }

@@ -1000,7 +1000,7 @@ fn control_loop(
         }
         for e in link.events_since(link_events) {
             link_events = e.seq + 1;
-            log_event(Level::Info, "autopilot", format!("{:?}", e.event), now);
+            log_event(e.event.log_level(), "autopilot", e.event.to_string(), now);
         }
         // The pilot has the vehicle: stop commanding and end once it is disarmed.
         if companion.pilot_override() && !st.armed {

@@ -211,6 +211,15 @@ impl Run {
             "the mission did not run to its end"
         );
         assert!(!self.logged("mission", "guard latched LAND"));
+        // The autopilot's side in words: its mode changes by the firmware's names.
+        assert!(
+            self.logged("autopilot", "mode ") && self.logged("autopilot", "armed"),
+            "no mode change or arming in words from the autopilot"
+        );
+        assert!(
+            !self.logged("autopilot", "ModeChanged {"),
+            "an autopilot event logged in its debug form"
+        );
     }
 
     /// It came down under control: one recorded touchdown, slow and level.

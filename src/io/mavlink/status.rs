@@ -148,6 +148,72 @@ pub enum LinkEvent {
     Warning(String),
 }
 
+/// MAV_SEVERITY's names, 0 (EMERGENCY) … 7 (DEBUG), as a GCS shows them.
+pub fn severity_name(severity: u8) -> &'static str {
+    match severity {
+        0 => "EMERGENCY",
+        1 => "ALERT",
+        2 => "CRITICAL",
+        3 => "ERROR",
+        4 => "WARNING",
+        5 => "NOTICE",
+        6 => "INFO",
+        7 => "DEBUG",
+        _ => "SEVERITY?",
+    }
+}
+
+impl LinkEvent {
+    /// How loud the flight log should be about it: a STATUSTEXT at its own severity
+    /// (EMERGENCY … ERROR as errors, WARNING as a warning, the rest as info), a lost
+    /// heartbeat as a warning, everything else as info.
+    pub fn log_level(&self) -> crate::log::Level {
+        use crate::log::Level;
+        match self {
+            LinkEvent::StatusText { severity, .. } => match severity {
+                0..=3 => Level::Error,
+                4 => Level::Warning,
+                _ => Level::Info,
+            },
+            LinkEvent::HeartbeatLost { .. } | LinkEvent::Warning(_) => Level::Warning,
+            _ => Level::Info,
+        }
+    }
+}
+
+/// The flight log's line for it: words a pilot reads, the firmware's own mode names
+/// ("POSCTL → OFFBOARD", "GUIDED_NOGPS → LAND"), STATUSTEXT as severity and text.
+impl std::fmt::Display for LinkEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LinkEvent::AutopilotFound {
+                sysid,
+                compid,
+                autopilot,
+                vehicle,
+            } => write!(
+                f,
+                "autopilot found: {autopilot} {vehicle} (system {sysid}, component {compid})"
+            ),
+            LinkEvent::HeartbeatLost { silent_s } => {
+                write!(f, "heartbeat lost: silent {silent_s:.1} s")
+            }
+            LinkEvent::HeartbeatRegained => f.write_str("heartbeat regained"),
+            LinkEvent::ModeChanged {
+                from: Some(from),
+                to,
+            } => write!(f, "mode {from} → {to}"),
+            LinkEvent::ModeChanged { from: None, to } => write!(f, "mode {to}"),
+            LinkEvent::ArmedChanged { armed: true } => f.write_str("armed"),
+            LinkEvent::ArmedChanged { armed: false } => f.write_str("disarmed"),
+            LinkEvent::StatusText { severity, text } => {
+                write!(f, "{}: {text}", severity_name(*severity))
+            }
+            LinkEvent::Warning(w) => write!(f, "link: {w}"),
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct TimedEvent {
     /// Position in the link's event sequence, from 0.
@@ -228,6 +294,84 @@ pub struct Telemetry {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn link_events_read_as_words_with_the_firmwares_mode_names_and_severities() {
+        use crate::log::Level;
+        let px4 = |main: u32, sub: u32| Mode {
+            profile: AutopilotProfile::Px4,
+            custom_mode: main << 16 | sub << 24,
+        };
+        let apm = |n: u32| Mode {
+            profile: AutopilotProfile::Ardupilot,
+            custom_mode: n,
+        };
+        let cases = [
+            (
+                LinkEvent::ModeChanged {
+                    from: Some(px4(3, 0)),
+                    to: px4(6, 0),
+                },
+                "mode POSCTL → OFFBOARD",
+                Level::Info,
+            ),
+            (
+                LinkEvent::ModeChanged {
+                    from: Some(apm(20)),
+                    to: apm(9),
+                },
+                "mode GUIDED_NOGPS → LAND",
+                Level::Info,
+            ),
+            (
+                LinkEvent::ModeChanged {
+                    from: None,
+                    to: px4(4, 3),
+                },
+                "mode AUTO.LOITER",
+                Level::Info,
+            ),
+            (
+                LinkEvent::StatusText {
+                    severity: 4,
+                    text: "Failsafe enabled: no offboard".into(),
+                },
+                "WARNING: Failsafe enabled: no offboard",
+                Level::Warning,
+            ),
+            (
+                LinkEvent::StatusText {
+                    severity: 2,
+                    text: "Crash detected".into(),
+                },
+                "CRITICAL: Crash detected",
+                Level::Error,
+            ),
+            (
+                LinkEvent::StatusText {
+                    severity: 6,
+                    text: "Takeoff detected".into(),
+                },
+                "INFO: Takeoff detected",
+                Level::Info,
+            ),
+            (
+                LinkEvent::ArmedChanged { armed: true },
+                "armed",
+                Level::Info,
+            ),
+            (
+                LinkEvent::HeartbeatLost { silent_s: 1.25 },
+                "heartbeat lost: silent 1.2 s",
+                Level::Warning,
+            ),
+        ];
+        for (e, text, level) in cases {
+            assert_eq!(e.to_string(), text);
+            assert_eq!(e.log_level(), level, "{text}");
+        }
+        assert_eq!(severity_name(9), "SEVERITY?");
+    }
 
     #[test]
     fn a_hole_in_the_attitude_times_is_counted_and_a_reboot_is_not() {
