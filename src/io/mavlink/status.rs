@@ -207,7 +207,17 @@ impl std::fmt::Display for LinkEvent {
             LinkEvent::ArmedChanged { armed: true } => f.write_str("armed"),
             LinkEvent::ArmedChanged { armed: false } => f.write_str("disarmed"),
             LinkEvent::StatusText { severity, text } => {
-                write!(f, "{}: {text}", severity_name(*severity))
+                // The autopilot's own bytes: control characters (a terminal escape, a line
+                // break) are written escaped, so a log line stays one printable line.
+                write!(f, "{}: ", severity_name(*severity))?;
+                for c in text.chars() {
+                    if c.is_control() {
+                        write!(f, "{}", c.escape_default())?;
+                    } else {
+                        write!(f, "{c}")?;
+                    }
+                }
+                Ok(())
             }
             LinkEvent::Warning(w) => write!(f, "link: {w}"),
         }
@@ -371,6 +381,11 @@ mod tests {
             assert_eq!(e.log_level(), level, "{text}");
         }
         assert_eq!(severity_name(9), "SEVERITY?");
+        let hostile = LinkEvent::StatusText {
+            severity: 6,
+            text: "ok\u{1b}[2J\nnext".into(),
+        };
+        assert_eq!(hostile.to_string(), "INFO: ok\\u{1b}[2J\\nnext");
     }
 
     #[test]
