@@ -62,6 +62,7 @@ fn inputs(k: u64) -> (Stamp, TickInputs) {
             reference: PositionSetpoint::hold(Vector3::new(0.0, 0.0, 1.0), 0.0),
             arm_goal_rad: Some([4.71, 0.0]),
             engaged: true,
+            payload_held: false,
         },
         policy: None,
         policy_obs: None,

@@ -39,6 +39,8 @@ pub struct FlyArgs {
     /// system refuses, say why and fly at normal priority.
     #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
     pub realtime_priority: Option<i32>,
+    #[command(flatten)]
+    pub live: super::live::LiveArgs,
 }
 
 pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
@@ -113,6 +115,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
             arm_cycle_wait: osprey::runtime::run::ARM_CYCLE_WAIT,
             keep_trace: false,
             start_delay: std::time::Duration::ZERO,
+            live: args.live.options(),
         },
     )
     .context("flight")?;

@@ -11,6 +11,7 @@ pub mod arm;
 pub mod check;
 pub mod config;
 pub mod fly;
+mod live;
 pub mod mocap;
 mod realtime;
 pub mod review;

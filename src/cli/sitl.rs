@@ -124,6 +124,8 @@ pub struct SitlArgs {
     /// List the built-in scenarios and registered controllers, and exit.
     #[arg(long)]
     pub list: bool,
+    #[command(flatten)]
+    pub live: super::live::LiveArgs,
 }
 
 #[derive(Debug, clap::Subcommand)]
@@ -233,6 +235,10 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         eprintln!("error: --shard splits a suite: it needs --suite");
         return Ok(ExitCode::from(EXIT_USAGE));
     }
+    if args.live.live.is_some() && args.suite.is_some() {
+        eprintln!("error: --live serves one flight: fly the scenario alone, without --suite");
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
     if args.list {
         println!("scenarios:");
         for (name, _) in fast::scenario::BUILTIN {
@@ -281,6 +287,13 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         eprintln!(
             "error: --autopilot is a wire-mode option: the fast SITL flies its own in-process \
              inner loop (drop --fast)"
+        );
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
+    if args.live.live.is_some() {
+        eprintln!(
+            "error: --live is a wire-mode option: the fast SITL writes no flight log to serve \
+             (drop --fast)"
         );
         return Ok(ExitCode::from(EXIT_USAGE));
     }
@@ -464,6 +477,7 @@ fn wire(args: &SitlArgs, base: &Config, extra: &[Expectation]) -> anyhow::Result
         starve: args.starve,
         personality,
         firmware,
+        live: args.live.options(),
         ..WireOptions::default()
     };
     if !args.realtime && (args.starve.is_some() || args.start_delay_s.is_some()) {

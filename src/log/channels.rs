@@ -228,6 +228,15 @@ pub struct AdaptiveMsg {
     pub inertia_kg_m2: Xyz,
     pub omega_hat: Axes,
     pub delta_omega: Axes,
+    /// Absent in logs written before they were.
+    #[serde(default = "nan", deserialize_with = "num")]
+    pub mass_min_kg: f64,
+    #[serde(default = "nan", deserialize_with = "num")]
+    pub mass_max_kg: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -266,6 +275,9 @@ pub struct ArmJointsMsg {
     pub goal_rad: Joints,
     pub present_rad: Joints,
     pub present_vel_rad_s: Joints,
+    /// Absent in logs written before it existed.
+    #[serde(default)]
+    pub payload_held: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -449,8 +461,18 @@ pub const CHANNELS: &[ChannelSpec] = &[
             ("inertia_kg_m2", Ty::Xyz, "Î, kg·m²"),
             ("omega_hat", Ty::Axes, "ω̂ per axis"),
             ("delta_omega", Ty::Axes, "δω per axis"),
+            (
+                "mass_min_kg",
+                Ty::Num,
+                "projection lower bound on m̂ (position.mass_min_kg), kg",
+            ),
+            (
+                "mass_max_kg",
+                Ty::Num,
+                "projection upper bound on m̂ (position.mass_max_kg), kg",
+            ),
         ],
-        optional: &[],
+        optional: &["mass_min_kg", "mass_max_kg"],
     },
     ChannelSpec {
         topic: "/setpoint",
@@ -504,8 +526,13 @@ pub const CHANNELS: &[ChannelSpec] = &[
             ("goal_rad", Ty::Joints, "goal η1, η2, rad"),
             ("present_rad", Ty::Joints, "present η1, η2, rad"),
             ("present_vel_rad_s", Ty::Joints, "present η̇1, η̇2, rad/s"),
+            (
+                "payload_held",
+                Ty::Bool,
+                "the mission holds a payload (pick → drop)",
+            ),
         ],
-        optional: &[],
+        optional: &["payload_held"],
     },
     ChannelSpec {
         topic: "/policy",
@@ -748,6 +775,8 @@ pub fn encode_tick(
             inertia_kg_m2: a.inertia_kg_m2.into(),
             omega_hat: a.omega_hat.into(),
             delta_omega: a.delta_omega.into(),
+            mass_min_kg: a.mass_bounds_kg[0],
+            mass_max_kg: a.mass_bounds_kg[1],
         },
     )?;
     if let Some(s) = &tick.setpoint {
@@ -788,6 +817,7 @@ pub fn encode_tick(
                 goal_rad: arm.goal_rad.into(),
                 present_rad: arm.present_rad.into(),
                 present_vel_rad_s: arm.present_vel_rad_s.into(),
+                payload_held: arm.payload_held,
             },
         )?;
     }

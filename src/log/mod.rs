@@ -7,8 +7,12 @@
 //!   chunks flushed at least every 0.5 s; a full queue drops and counts, never blocks.
 //! * [`reader`] — [`reader::read_file`]: everything back, with an explicit report of a
 //!   truncated, unclosed or foreign file.
+//! * [`scene`] — the 3-D scene: `/tf` and `/scene` (Foxglove's protobuf schemas).
+//! * `live` (feature `live`) — the same channels served live over the Foxglove WebSocket
+//!   protocol (`--live`), fed by the writer thread through a bounded, counted queue.
 //!
-//! Channels (all `json` + `jsonschema`; Foxglove and PlotJuggler plot them as they are):
+//! Channels (`json` + `jsonschema` unless said; Foxglove and PlotJuggler plot them as they
+//! are):
 //!
 //! | topic | schema | per tick |
 //! |---|---|---|
@@ -23,6 +27,8 @@
 //! | `/policy` | `osprey.PolicyStep` | when the policy ran |
 //! | `/timing` | `osprey.TickTiming` | yes |
 //! | `/events` | `foxglove.Log` | as they happen |
+//! | `/tf` | `foxglove.FrameTransforms` (protobuf): world → base → link1 → link2 → end_effector, setpoint, reference, target | yes |
+//! | `/scene` | `foxglove.SceneUpdate` (protobuf): vehicle, links, payload, target, paths, geofence | 1 Hz and on change |
 //!
 //! Metadata `osprey`: format_version, osprey_version, git_rev, scenario, mode, model_sha256,
 //! config_toml (effective config), clock_offset_ns, created_utc. Metadata `osprey.end`:
@@ -30,8 +36,10 @@
 //! scorecard ([`sitl`]: `/sitl/tick`, `/sitl/truth`, metadata `osprey.sitl`).
 
 pub mod channels;
+pub mod live;
 pub mod reader;
 pub mod record;
+pub mod scene;
 pub mod sitl;
 pub mod writer;
 

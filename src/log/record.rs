@@ -72,6 +72,8 @@ pub struct AdaptiveEstimates {
     pub omega_hat: [f64; 4],
     /// δω for ζ, φ, θ, ψ.
     pub delta_omega: [f64; 4],
+    /// The projection's bounds on m̂ (`position.mass_min_kg`, `mass_max_kg`), kg.
+    pub mass_bounds_kg: [f64; 2],
 }
 
 /// What was sent to the autopilot (SET_ATTITUDE_TARGET), in Osprey's frames.
@@ -105,6 +107,8 @@ pub struct ArmJoints {
     pub goal_rad: Vector2<f64>,
     pub present_rad: Vector2<f64>,
     pub present_vel_rad_s: Vector2<f64>,
+    /// The mission holds a payload (between its `pick` and `drop` tasks).
+    pub payload_held: bool,
 }
 
 /// Longest policy observation the log carries (the arm policy's is 7).
@@ -222,6 +226,7 @@ impl Tick {
                 inertia_kg_m2: Vector3::new(0.02, 0.02, 0.04),
                 omega_hat: [0.0; 4],
                 delta_omega: [0.0; 4],
+                mass_bounds_kg: [0.8, 1.8],
             },
             setpoint: Some(SetpointSent {
                 att_w_flu: level,
@@ -240,6 +245,7 @@ impl Tick {
                 goal_rad: Vector2::new(4.71, 0.0),
                 present_rad: Vector2::new(4.71, 0.0),
                 present_vel_rad_s: Vector2::zeros(),
+                payload_held: false,
             }),
             policy: PolicyStep::new(&[0.0; 7], [0.0, 0.0], false),
             timing: TickTiming {

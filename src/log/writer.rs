@@ -40,7 +40,24 @@ use foxglove::{
 };
 
 use super::channels::{self, CHANNELS, ClockMap, EVENTS};
+
+/// Writer channel index of `/tf` (after the JSON channels of `CHANNELS`).
+const TF: usize = CHANNELS.len();
+/// Writer channel index of `/scene`.
+const SCENE: usize = CHANNELS.len() + 1;
+
+/// The writer's channels as the live server serves them (same topics, encodings, schemas).
+fn live_channels(raw: &[Arc<RawChannel>]) -> Vec<super::live::LiveChannel> {
+    raw.iter()
+        .map(|c| super::live::LiveChannel {
+            topic: c.topic().to_string(),
+            message_encoding: c.message_encoding().to_string(),
+            schema: c.schema().cloned(),
+        })
+        .collect()
+}
 use super::record::{Event, Tick};
+use super::scene::{self, Scene, SceneSpec};
 use crate::time::{Clock, Stamp};
 
 /// Version of the log layout (channels and metadata keys); bump when either changes.
@@ -62,6 +79,8 @@ pub struct LogOptions {
     pub chunk_size_bytes: u64,
     /// `fdatasync` at every flush.
     pub sync_on_flush: bool,
+    /// Serve the channels live as well (`--live`; see `log::live`).
+    pub live: Option<super::live::LiveOptions>,
 }
 
 impl Default for LogOptions {
@@ -71,6 +90,7 @@ impl Default for LogOptions {
             flush_interval: Duration::from_millis(500),
             chunk_size_bytes: 4 << 20,
             sync_on_flush: true,
+            live: None,
         }
     }
 }
@@ -88,6 +108,8 @@ pub struct LogMetadata {
     pub mode: String,
     /// Anything else worth keeping (seed, vehicle file, …).
     pub extra: BTreeMap<String, String>,
+    /// The geometry of the 3-D scene (`/tf`, `/scene`).
+    pub scene: SceneSpec,
 }
 
 impl LogMetadata {
@@ -105,6 +127,7 @@ impl LogMetadata {
             git_rev: crate::GIT_REV.to_string(),
             mode: mode.to_string(),
             extra: BTreeMap::new(),
+            scene: SceneSpec::from_config(config),
         })
     }
 
@@ -254,6 +277,8 @@ pub enum LogError {
     Spawn(#[source] io::Error),
     #[error("the flight-log thread panicked")]
     ThreadPanicked,
+    #[error(transparent)]
+    Live(#[from] super::live::LiveError),
     #[error(
         "flight-log directory {} cannot take {} MiB (full disk or read-only): refusing to fly without a log",
         path.display(),
@@ -328,6 +353,8 @@ pub struct LogSummary {
     /// "left SCHED_FIFO" (the process was real time; the writer is not, see
     /// [`crate::runtime::sched`]), or why it could not leave.
     pub writer_scheduling: String,
+    /// What the live server did (with `LogOptions::live`).
+    pub live: Option<super::live::LiveSummary>,
 }
 
 // The tick travels by value on purpose: the queue's slots are allocated once, and boxing it
@@ -413,6 +440,9 @@ pub struct FlightLog {
     sender: LogSender,
     thread: Option<JoinHandle<LogSummary>>,
     path: PathBuf,
+    /// Where the live server listens (with `LogOptions::live`).
+    live_addr: Option<std::net::SocketAddr>,
+    live_watch: Option<super::live::LiveWatch>,
 }
 
 /// A `File` whose `flush` is `fdatasync` (when asked), so the chunk flush is durable.
@@ -521,6 +551,30 @@ impl FlightLog {
                 .map_err(mcap_err)?;
             raw.push(ch);
         }
+        // The 3-D scene: the crate's protobuf schemas, written through raw channels like
+        // the rest (indices TF and SCENE, after the JSON channels).
+        for (topic, schema) in [
+            (
+                scene::TOPIC_TF,
+                <foxglove::schemas::FrameTransforms as foxglove::Encode>::get_schema(),
+            ),
+            (
+                scene::TOPIC_SCENE,
+                <foxglove::schemas::SceneUpdate as foxglove::Encode>::get_schema(),
+            ),
+        ] {
+            let mut b = ChannelBuilder::new(topic)
+                .context(&ctx)
+                .message_encoding("protobuf");
+            if let Some(schema) = schema {
+                b = b.schema(schema);
+            }
+            raw.push(b.build_raw().map_err(mcap_err)?);
+        }
+        let live = match &opts.live {
+            Some(o) => Some(super::live::Live::start(o, &live_channels(&raw))?),
+            None => None,
+        };
         let clock = epoch.map();
         handle
             .write_metadata(META_OPEN, meta.to_map(clock, epoch.unix_ns))
@@ -534,6 +588,8 @@ impl FlightLog {
             handle: Some(handle),
             channels: raw,
             _ctx: ctx,
+            scene: Scene::new(meta.scene.clone()),
+            live,
             counters: counters.clone(),
             clock,
             flush_interval: opts.flush_interval,
@@ -551,8 +607,11 @@ impl FlightLog {
                 flush_errors: 0,
                 bytes: 0,
                 writer_scheduling: String::new(),
+                live: None,
             },
         };
+        let live_addr = writer.live.as_ref().map(|l| l.addr());
+        let live_watch = writer.live.as_ref().map(|l| l.watch());
         let thread = std::thread::Builder::new()
             .name("osprey-log".into())
             .spawn(move || writer.run())
@@ -561,6 +620,8 @@ impl FlightLog {
             sender: LogSender { tx, counters },
             thread: Some(thread),
             path: path.to_path_buf(),
+            live_addr,
+            live_watch,
         })
     }
 
@@ -571,6 +632,17 @@ impl FlightLog {
 
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// The live server's address (the port chosen, for port 0), when serving.
+    pub fn live_addr(&self) -> Option<std::net::SocketAddr> {
+        self.live_addr
+    }
+
+    /// Block up to `limit` for a live client to subscribe (see `LiveOptions::wait_for_client`);
+    /// `None` when not serving.
+    pub fn wait_for_live_client(&self, limit: Duration) -> Option<bool> {
+        self.live_watch.as_ref().map(|w| w.wait_for_client(limit))
     }
 
     /// Write what is queued, close the file (summary, footer) and report. Records sent after
@@ -609,6 +681,8 @@ struct Writer {
     channels: Vec<Arc<RawChannel>>,
     // Channels hold only a weak reference to their context: keep it alive here.
     _ctx: Arc<Context>,
+    scene: Scene,
+    live: Option<super::live::Live>,
     counters: Arc<Counters>,
     clock: ClockMap,
     flush_interval: Duration,
@@ -672,17 +746,40 @@ impl Writer {
             self.summary.encode_errors += 1;
             return;
         }
-        let meta = PartialMetadata {
-            log_time: Some(self.clock.unix_ns(t.stamp)),
-        };
-        for (ch, bytes) in msgs.iter() {
-            if let Some(c) = self.channels.get(*ch) {
-                c.log_with_meta(bytes, meta);
-                self.summary.messages_written += 1;
-                self.chunk_bytes += bytes.len() as u64;
+        let log_time = self.clock.unix_ns(t.stamp);
+        let ts = scene::timestamp(log_time);
+        match scene::encode(&scene::transforms(t, self.scene.spec(), ts)) {
+            Ok(b) => msgs.push((TF, b)),
+            Err(_) => self.summary.encode_errors += 1,
+        }
+        if let Some(update) = self.scene.observe(t, ts) {
+            match scene::encode(&update) {
+                Ok(b) => msgs.push((SCENE, b)),
+                Err(_) => self.summary.encode_errors += 1,
             }
         }
+        for (ch, bytes) in msgs.drain(..) {
+            self.log(ch, bytes, log_time);
+        }
         self.summary.ticks_written += 1;
+    }
+
+    /// Write one message to the file, then hand it to the live server (if serving).
+    fn log(&mut self, ch: usize, bytes: Vec<u8>, log_time: u64) {
+        let Some(c) = self.channels.get(ch) else {
+            return;
+        };
+        c.log_with_meta(
+            &bytes,
+            PartialMetadata {
+                log_time: Some(log_time),
+            },
+        );
+        self.summary.messages_written += 1;
+        self.chunk_bytes += bytes.len() as u64;
+        if let Some(live) = &self.live {
+            live.forward(ch, bytes, log_time);
+        }
     }
 
     fn write_event(&mut self, e: &Event) {
@@ -690,17 +787,8 @@ impl Writer {
             self.summary.encode_errors += 1;
             return;
         };
-        if let Some(c) = self.channels.get(EVENTS) {
-            c.log_with_meta(
-                &bytes,
-                PartialMetadata {
-                    log_time: Some(self.clock.unix_ns(e.stamp)),
-                },
-            );
-            self.summary.messages_written += 1;
-            self.summary.events_written += 1;
-            self.chunk_bytes += bytes.len() as u64;
-        }
+        self.log(EVENTS, bytes, self.clock.unix_ns(e.stamp));
+        self.summary.events_written += 1;
     }
 
     fn flush(&mut self) {
@@ -731,6 +819,14 @@ impl Writer {
         .map(|(k, v)| (k.to_string(), v.to_string()))
         .collect();
         end.insert("writer_scheduling".into(), s.writer_scheduling.clone());
+        if let Some(live) = self.live.take() {
+            let l = live.finish();
+            end.insert("live_addr".into(), l.addr.to_string());
+            end.insert("live_published".into(), l.published.to_string());
+            end.insert("live_dropped".into(), l.dropped.to_string());
+            end.insert("live_clients_peak".into(), l.clients_peak.to_string());
+            self.summary.live = Some(l);
+        }
         for (k, v) in run {
             end.entry(k).or_insert(v);
         }

@@ -399,6 +399,8 @@ pub struct MissionOutput {
     pub phase: Phase,
     pub reference: PositionSetpoint,
     pub arm_goal_rad: Option<[f64; 2]>,
+    /// Between a `pick` task and the next `drop`.
+    pub payload_held: bool,
     pub action: MissionAction,
     /// Osprey has the vehicle (for the pilot-override rule in the tick).
     pub engaged: bool,
@@ -417,6 +419,8 @@ pub struct Mission {
     start: Vector3<f64>,
     next_task: usize,
     arm_goal: Option<[f64; 2]>,
+    /// Between a `pick` task and the next `drop` (for the log's 3-D scene).
+    payload_held: bool,
     goals: Box<dyn ArmGoalSource>,
     /// The offset of the `reach` under way with a closed-loop source.
     reach: Option<[f64; 3]>,
@@ -501,6 +505,7 @@ impl Mission {
             start: Vector3::zeros(),
             next_task: 0,
             arm_goal: None,
+            payload_held: false,
             goals,
             reach: None,
             engage_asked: false,
@@ -773,6 +778,7 @@ impl Mission {
             phase: self.phase,
             reference,
             arm_goal_rad: self.arm_goal,
+            payload_held: self.payload_held,
             action,
             engaged: matches!(self.phase, Phase::Flying),
             events,
@@ -788,6 +794,11 @@ impl Mission {
             }
             self.next_task += 1;
             self.reach = None;
+            match task.task {
+                TaskKind::Pick => self.payload_held = true,
+                TaskKind::Drop => self.payload_held = false,
+                _ => {}
+            }
             if task.task == TaskKind::Reach && self.goals.closed_loop() {
                 self.reach = Some(task.offset_m);
                 events.push((

@@ -353,6 +353,7 @@ task = "reach"
                     reference: m.reference,
                     arm_goal_rad: m.arm_goal_rad,
                     engaged: m.engaged,
+                    payload_held: m.payload_held,
                 },
                 policy: m.policy.as_ref().map(|p| p.outcome),
                 policy_obs: m.policy.as_ref().and_then(|p| p.obs),

@@ -96,6 +96,8 @@ pub struct RunOptions {
     /// injection: a slow preflight that leaves seconds of frames queued on the socket, which
     /// the loop must throw away rather than work through). Zero in flight.
     pub start_delay: Duration,
+    /// Serve the log's channels live over the Foxglove WebSocket protocol (`--live`).
+    pub live: Option<crate::log::live::LiveOptions>,
 }
 
 /// One tick, for scorecards and comparisons.
@@ -356,12 +358,32 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
 
     // Log.
     let meta = LogMetadata::new(&opts.scenario, opts.mode, cfg, None)?;
+    if let Some(live) = opts.live.as_ref().filter(|l| !l.is_loopback()) {
+        eprintln!(
+            "warning: live telemetry bound to {} (not loopback): anyone who can reach this \
+             machine there can watch the flight",
+            live.addr
+        );
+    }
     let log = FlightLog::create_in(
         &opts.log_dir,
         &meta,
         ClockEpoch::now(clock.as_ref()),
-        &LogOptions::default(),
+        &LogOptions {
+            live: opts.live.clone(),
+            ..LogOptions::default()
+        },
     )?;
+    if let Some(addr) = log.live_addr() {
+        eprintln!("live: Foxglove WebSocket on ws://{addr}");
+        if let Some(w) = opts.live.as_ref().and_then(|l| l.wait_for_client) {
+            eprintln!(
+                "live: waiting up to {:.0} s for a Foxglove client before the flight starts",
+                w.as_secs_f64()
+            );
+            let _ = log.wait_for_live_client(w);
+        }
+    }
     let log_path = log.path().to_path_buf();
     let sender = log.sender();
 
@@ -452,7 +474,11 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    report.log = Some(log.finish_with(run)?);
+    let summary = log.finish_with(run)?;
+    if let Some(l) = &summary.live {
+        eprintln!("{}", live_report(l));
+    }
+    report.log = Some(summary);
     report.final_phase = Some(mission.phase());
     report.pilot_override = companion.pilot_override();
     result.map(|()| report)
@@ -773,6 +799,7 @@ fn control_loop(
                 reference: m.reference,
                 arm_goal_rad: m.arm_goal_rad,
                 engaged: m.engaged,
+                payload_held: m.payload_held,
             },
             policy: m.policy.as_ref().map(|p| p.outcome),
             policy_obs: m.policy.as_ref().and_then(|p| p.obs),
@@ -1184,4 +1211,18 @@ fn spawn_arm(
             drop(arm);
         })
         .map_err(|e| RunError::Thread(format!("arm thread: {e}")))
+}
+
+/// The end-of-flight line of `--live`.
+pub fn live_report(l: &crate::log::live::LiveSummary) -> String {
+    let waited = match l.waited_for_client {
+        Some(true) => ", a client subscribed before the start",
+        Some(false) => ", no client subscribed before the start (flew anyway)",
+        None => "",
+    };
+    format!(
+        "live: {} messages published on ws://{}, {} dropped by Osprey's queue (server fell \
+         behind), {} client(s) at most, {} subscriptions{waited}",
+        l.published, l.addr, l.dropped, l.clients_peak, l.subscriptions
+    )
 }

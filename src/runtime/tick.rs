@@ -84,6 +84,8 @@ pub struct MissionInput {
     /// Osprey has switched the autopilot into its mode and armed: from now on, leaving that
     /// mode is the pilot taking over.
     pub engaged: bool,
+    /// The mission holds a payload (between `pick` and `drop`; for the log's scene).
+    pub payload_held: bool,
 }
 
 /// Everything one tick reads.
@@ -179,6 +181,8 @@ pub struct Companion {
     seq: u64,
     counters: TickCounters,
     nominal_period_s: f64,
+    /// `position.mass_min_kg`, `mass_max_kg` (logged beside m̂).
+    mass_bounds_kg: [f64; 2],
 }
 
 impl std::fmt::Debug for Companion {
@@ -230,6 +234,7 @@ impl Companion {
             seq: 0,
             counters: TickCounters::default(),
             nominal_period_s: 1.0 / cfg.runtime.control_rate_hz.max(1.0),
+            mass_bounds_kg: [p.mass_min_kg, p.mass_max_kg],
         })
     }
 
@@ -582,6 +587,7 @@ impl Companion {
             goal_rad: nalgebra::Vector2::from(arm_goal_rad.unwrap_or(a.present_rad)),
             present_rad: nalgebra::Vector2::from(a.present_rad),
             present_vel_rad_s: nalgebra::Vector2::from(a.present_vel_rad_s),
+            payload_held: inp.mission.payload_held,
         });
         let obs = inp.policy_obs.as_ref().map_or(&[][..], |o| o.as_slice());
         let policy = inp.policy.and_then(|p| match p {
@@ -615,6 +621,7 @@ impl Companion {
                 inertia_kg_m2: Vector3::zeros(),
                 omega_hat: [fin(w_hat), 0.0, 0.0, 0.0],
                 delta_omega: [fin(w_hat), 0.0, 0.0, 0.0],
+                mass_bounds_kg: self.mass_bounds_kg,
             },
             setpoint,
             autopilot: inp.autopilot.state,
@@ -691,6 +698,7 @@ mod tests {
                 reference: PositionSetpoint::hold(Vector3::new(0.0, 0.0, 1.0), 0.0),
                 arm_goal_rad: Some([4.71, 0.0]),
                 engaged: false,
+                payload_held: false,
             },
             policy: None,
             policy_obs: None,

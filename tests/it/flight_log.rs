@@ -413,9 +413,13 @@ with open(sys.argv[1], "rb") as f:
     r = make_reader(f)
     counts = {}
     for schema, channel, message in r.iter_messages():
-        json.loads(message.data)
-        assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
-        json.loads(schema.data)
+        if channel.topic in ("/tf", "/scene"):
+            # The 3-D scene: Foxglove's protobuf schemas (tests/it/live.rs decodes them).
+            assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf"
+        else:
+            json.loads(message.data)
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            json.loads(schema.data)
         counts[channel.topic] = counts.get(channel.topic, 0) + 1
     s = r.get_summary()
     meta = sorted(m.name for m in r.iter_metadata())
@@ -464,6 +468,9 @@ fn the_python_mcap_package_reads_the_log_and_counts_every_message() {
     assert_eq!(v["schemas"]["/mocap/vehicle"], "foxglove.PoseInFrame");
     assert_eq!(v["schemas"]["/events"], "foxglove.Log");
     assert_eq!(v["schemas"]["/control/errors"], "osprey.TrackingErrors");
+    assert_eq!(v["counts"]["/tf"], n);
+    assert_eq!(v["schemas"]["/tf"], "foxglove.FrameTransforms");
+    assert_eq!(v["schemas"]["/scene"], "foxglove.SceneUpdate");
 }
 
 /// Under `osprey fly --realtime-priority` every thread inherits SCHED_FIFO; the log writer's

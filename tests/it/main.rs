@@ -19,6 +19,7 @@ mod dynamixel_pty;
 mod estimate;
 mod flight_log;
 mod hw_files;
+mod live;
 mod mavlink_bad_input;
 mod mavlink_transports;
 mod natnet_captures;

@@ -515,6 +515,7 @@ pub fn run(
                     reference: sp,
                     arm_goal_rad: Some(scenario.arm.reference(t).0),
                     engaged: true,
+                    payload_held: plant.payload().is_some(),
                 },
                 policy: None,
                 policy_obs: None,

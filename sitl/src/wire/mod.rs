@@ -99,6 +99,8 @@ pub struct WireOptions {
     pub firmware_params: Vec<(String, f64)>,
     /// The plant's frame mass instead of the vehicle file's, kg (`osprey tune`).
     pub quad_mass_kg: Option<f64>,
+    /// Serve the companion's log live (`osprey sitl --live`).
+    pub live: Option<osprey::log::live::LiveOptions>,
 }
 
 impl Default for WireOptions {
@@ -123,6 +125,7 @@ impl Default for WireOptions {
             firmware: None,
             firmware_params: Vec::new(),
             quad_mass_kg: None,
+            live: None,
         }
     }
 }
@@ -224,7 +227,22 @@ pub fn mission_for(scenario: &Scenario, start: &Vector3<f64>) -> MissionFile {
                 offset_m: [0.0; 3],
             }
         })
-        .collect();
+        .collect::<Vec<_>>();
+    // The scenario's payload events as the mission's pick and drop (they keep the arm's
+    // pose; the companion's log then shows the payload in its 3-D scene while it is held).
+    let mut arm = arm;
+    for ev in &scenario.payload {
+        arm.push(ArmTask {
+            t_s: ev.t_s,
+            task: match ev.action {
+                crate::fast::scenario::PayloadAction::Pick => TaskKind::Pick,
+                crate::fast::scenario::PayloadAction::Drop => TaskKind::Drop,
+            },
+            goal_rad: None,
+            offset_m: [0.0; 3],
+        });
+    }
+    arm.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
     MissionFile {
         name: scenario.name.clone(),
         description: scenario.description.clone(),
@@ -371,6 +389,7 @@ pub fn run(
             },
             keep_trace: opts.keep_trace,
             start_delay: opts.start_delay,
+            live: opts.live.clone(),
         };
         let done = done.clone();
         let starve = opts.starve;
