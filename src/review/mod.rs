@@ -20,8 +20,11 @@
 //! bounds and the robust term ω̂ / δω of eq. (30) (9, 16, 20), loop-timing and latency
 //! histograms and an event timeline; then the scorecard, the effective config, the model
 //! hash and the git revision. What the log does not hold is said so, by name.
+//!
+//! **Two flights** ([`compare`]): one report with both overlaid and a scorecard diff table.
 
 pub mod browser;
+pub mod compare;
 pub mod svg;
 
 use std::collections::{BTreeMap, HashMap};
@@ -935,6 +938,31 @@ p.textContent='plots drawn: '+drawn+' of '+figs.length;
 p.setAttribute('data-ok',(drawn===figs.length&&figs.length>0)?'yes':'no');
 })();"#;
 
+/// Each figure as a `figure.plot` (the browser check's target), or a box saying why not.
+fn push_figures(h: &mut String, figs: Vec<Fig>) {
+    for f in figs {
+        match f.svg {
+            Ok(s) => {
+                let _ = write!(
+                    h,
+                    "<figure class=\"plot\" id=\"fig-{}\">{s}<figcaption>{}</figcaption></figure>",
+                    f.id,
+                    esc(&f.caption)
+                );
+            }
+            Err(why) => {
+                let _ = write!(
+                    h,
+                    "<div class=\"missing\" id=\"fig-{}\"><b>{}</b>: {}</div>",
+                    f.id,
+                    esc(&f.caption),
+                    esc(&why)
+                );
+            }
+        }
+    }
+}
+
 /// The whole report as one HTML document (no external references of any kind).
 pub fn report_html(
     d: &FlightLogData,
@@ -1024,27 +1052,7 @@ pub fn report_html(
     }
 
     h.push_str("<h2>Figures</h2><p id=\"plot-check\" data-ok=\"pending\">plots: checking…</p>");
-    for f in figures(d) {
-        match f.svg {
-            Ok(s) => {
-                let _ = write!(
-                    h,
-                    "<figure class=\"plot\" id=\"fig-{}\">{s}<figcaption>{}</figcaption></figure>",
-                    f.id,
-                    esc(&f.caption)
-                );
-            }
-            Err(why) => {
-                let _ = write!(
-                    h,
-                    "<div class=\"missing\" id=\"fig-{}\"><b>{}</b>: {}</div>",
-                    f.id,
-                    esc(&f.caption),
-                    esc(&why)
-                );
-            }
-        }
-    }
+    push_figures(&mut h, figures(d));
 
     h.push_str("<h2>Events</h2>");
     if d.events.is_empty() {

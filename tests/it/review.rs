@@ -574,3 +574,110 @@ fn given_a_foreign_mcap_or_a_non_mcap_file_then_the_review_fails_with_a_clear_me
             .all(|e| e.path().extension().is_none_or(|x| x != "html"))
     );
 }
+
+/// A second wire-SITL flight for the comparison: the same scenario flown with the paper's
+/// gains (so the two scorecards differ).
+fn second_flight() -> &'static PathBuf {
+    static FLIGHT: OnceLock<PathBuf> = OnceLock::new();
+    FLIGHT.get_or_init(|| {
+        let d = dir("flight-b");
+        let o = osprey(&[
+            "sitl",
+            "--gains",
+            "paper",
+            "--no-expect",
+            "--log-dir",
+            d.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+        std::fs::read_dir(&d)
+            .unwrap()
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .expect("a flight log")
+    })
+}
+
+/// The cells of the table `<table id="ID">`, row by row (header row left out).
+fn table_cells(html: &str, id: &str) -> Vec<Vec<String>> {
+    let start = html
+        .find(&format!("<table id=\"{id}\">"))
+        .unwrap_or_else(|| panic!("no table {id}"));
+    let end = start + html[start..].find("</table>").unwrap();
+    html[start..end]
+        .split("<tr>")
+        .skip(2)
+        .map(|row| {
+            row.split("<td")
+                .skip(1)
+                .map(|c| {
+                    let c = &c[c.find('>').unwrap() + 1..];
+                    c[..c.find("</td>").unwrap()]
+                        .replace("&amp;", "&")
+                        .replace("&lt;", "<")
+                        .replace("&gt;", ">")
+                        .replace("&quot;", "\"")
+                })
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn given_two_logs_then_one_report_overlays_them_and_its_diff_table_equals_their_scorecards() {
+    let (a, _) = flight();
+    let b = second_flight();
+    let out = dir("compare");
+    let o = osprey(&[
+        "review",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let html_path = std::fs::read_dir(&out)
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.to_string_lossy().ends_with(".html") && p.to_string_lossy().contains("-vs-"))
+        .expect("the comparison report");
+    let html = std::fs::read_to_string(&html_path).unwrap();
+    assert!(!html.contains("src=\"http") && !html.contains("href=\"http"));
+
+    // The A and B columns are each log's own scorecard, row for row.
+    let rows = table_cells(&html, "diff");
+    let card = |p: &Path| {
+        review::scorecard(&reader::read_file(p).unwrap())
+            .unwrap()
+            .rows()
+    };
+    let (ca, cb) = (card(a), card(b));
+    assert_eq!(rows.len(), ca.len());
+    for ((row, (ka, va)), (kb, vb)) in rows.iter().zip(&ca).zip(&cb) {
+        assert_eq!((&row[0], &row[1]), (&ka.to_string(), va));
+        assert_eq!((&row[0], &row[2]), (&kb.to_string(), vb));
+    }
+    let gains = rows.iter().find(|r| r[0] == "gains").unwrap();
+    assert_eq!((gains[1].as_str(), gains[2].as_str()), ("default", "paper"));
+    let pos = rows.iter().find(|r| r[0] == "pos_rms_m").unwrap();
+    let d: f64 = pos[3].parse().unwrap();
+    let (x, y): (f64, f64) = (pos[1].parse().unwrap(), pos[2].parse().unwrap());
+    assert!((d - (y - x)).abs() < 1e-9, "{pos:?}");
+
+    // Overlaid figures: two flights in each (A blue, B orange); the browser check passes.
+    let plots = count(&html, "<figure class=\"plot\"");
+    assert_eq!(plots, 8, "figures of the comparison");
+    let Some(c) = chromium() else { return };
+    let (dom, console) = load(&c, &html_path);
+    assert!(console.is_empty(), "console: {console:#?}");
+    assert!(
+        dom.contains(&format!("plots drawn: {plots} of {plots}")),
+        "{}",
+        dom.lines()
+            .find(|l| l.contains("plot-check"))
+            .unwrap_or("(no marker)")
+    );
+    assert_eq!(count(&dom, "data-drawn=\"yes\""), plots);
+}
