@@ -886,6 +886,38 @@ fn event_kinds(d: &FlightLogData) -> Vec<(usize, &crate::log::channels::LogMsg, 
         .collect()
 }
 
+/// A run of consecutive events of one kind (see [`event_kinds`]).
+pub struct EventPhase<'a> {
+    pub first: &'a crate::log::channels::LogMsg,
+    /// The run's last event, when it has more than one.
+    pub last: Option<&'a crate::log::channels::LogMsg>,
+    pub count: usize,
+}
+
+/// The events with each run of one kind folded into one phase: the SITL mission's 20 Hz
+/// arm goals become "arm Joints at 5.00 s … (901 like it; the last: … at 50.00 s)", and a
+/// mode change between two runs splits them.
+pub fn event_phases(d: &FlightLogData) -> Vec<EventPhase<'_>> {
+    let mut out: Vec<(String, EventPhase)> = Vec::new();
+    for (_, e, _, kind) in event_kinds(d) {
+        match out.last_mut() {
+            Some((k, p)) if *k == kind => {
+                p.last = Some(e);
+                p.count += 1;
+            }
+            _ => out.push((
+                kind,
+                EventPhase {
+                    first: e,
+                    last: None,
+                    count: 1,
+                },
+            )),
+        }
+    }
+    out.into_iter().map(|(_, p)| p).collect()
+}
+
 /// ‖p_e − (ζd + X_e(ηd))‖ at every tick the simulator joined to a truth frame.
 fn ee_error(d: &FlightLogData) -> Vec<(f64, f64)> {
     let mut out = Vec::new();
@@ -1058,37 +1090,41 @@ pub fn report_html(
     if d.events.is_empty() {
         h.push_str("<p>No events in this log.</p>");
     } else {
+        let phases = event_phases(d);
         let _ = write!(
             h,
-            "<p>{} events; kinds with more than {} are shown by their first {} and last {}.</p>",
+            "<p>{} events in {} rows: a run of events of one kind (the same words but for \
+             their numbers, e.g. the arm's goals of a mission's tasks) is one phase, shown by \
+             its first and last.</p>",
             d.events.len(),
-            2 * EVENTS_SHOWN,
-            EVENTS_SHOWN,
-            EVENTS_SHOWN
+            phases.len()
         );
-        h.push_str("<table><tr><th>t (s)</th><th>level</th><th>source</th><th>message</th></tr>");
-        for (i, e, total, _) in event_kinds(d) {
-            if total > 2 * EVENTS_SHOWN && i > EVENTS_SHOWN && i <= total - EVENTS_SHOWN {
-                if i == EVENTS_SHOWN + 1 {
-                    let _ = write!(
-                        h,
-                        "<tr><td></td><td></td><td>{}</td><td>… {} more like this …</td></tr>",
-                        esc(&e.name),
-                        total - 2 * EVENTS_SHOWN
-                    );
-                }
-                continue;
-            }
+        h.push_str("<table id=\"events\"><tr><th>t (s)</th><th>level</th><th>source</th><th>message</th></tr>");
+        for p in &phases {
             let lvl = ["?", "debug", "info", "warning", "error", "fatal"]
-                .get(usize::from(e.level))
+                .get(usize::from(p.first.level))
                 .copied()
                 .unwrap_or("?");
+            let (t, msg) = match p.last {
+                Some(last) => (
+                    format!("{:.3}–{:.3}", p.first.t_s, last.t_s),
+                    format!(
+                        "{} … ({} like it; the last: {})",
+                        readable(&p.first.message),
+                        p.count,
+                        readable(&last.message)
+                    ),
+                ),
+                None => (
+                    format!("{:.3}", p.first.t_s),
+                    readable(&p.first.message).into_owned(),
+                ),
+            };
             let _ = write!(
                 h,
-                "<tr><td class=\"num\">{:.3}</td><td>{lvl}</td><td>{}</td><td>{}</td></tr>",
-                e.t_s,
-                esc(&e.name),
-                esc(&readable(&e.message))
+                "<tr><td class=\"num\">{t}</td><td>{lvl}</td><td>{}</td><td>{}</td></tr>",
+                esc(&p.first.name),
+                esc(&msg)
             );
         }
         h.push_str("</table>");
@@ -1152,6 +1188,43 @@ pub fn report_html(
 #[cfg(test)]
 mod tests {
     use super::readable;
+
+    #[test]
+    fn runs_of_one_kind_fold_into_phases_and_another_kind_splits_them() {
+        use crate::log::channels::{LogMsg, Time};
+        use crate::log::reader::{FlightLogData, Stamped};
+        let ev = |t: f64, msg: &str| Stamped {
+            log_time_ns: (t * 1e9) as u64,
+            msg: LogMsg {
+                timestamp: Time::from_unix_ns((t * 1e9) as u64),
+                level: 2,
+                message: msg.into(),
+                name: "mission".into(),
+                file: String::new(),
+                line: 0,
+                t_s: t,
+            },
+        };
+        let d = FlightLogData {
+            events: vec![
+                ev(1.0, "arm Joints at 1.00 s: goal (4.710, 0.000) rad"),
+                ev(1.05, "arm Joints at 1.05 s: goal (4.712, 0.001) rad"),
+                ev(1.1, "arm Joints at 1.10 s: goal (4.714, 0.002) rad"),
+                ev(1.2, "arm Pick at 1.20 s: goal (4.714, 0.002) rad"),
+                ev(1.25, "arm Joints at 1.25 s: goal (4.716, 0.003) rad"),
+            ],
+            ..FlightLogData::default()
+        };
+        let p = super::event_phases(&d);
+        let shape: Vec<(f64, Option<f64>, usize)> = p
+            .iter()
+            .map(|p| (p.first.t_s, p.last.map(|l| l.t_s), p.count))
+            .collect();
+        assert_eq!(
+            shape,
+            vec![(1.0, Some(1.1), 3), (1.2, None, 1), (1.25, None, 1)]
+        );
+    }
 
     #[test]
     fn events_of_older_logs_read_back_into_the_words_the_runtime_now_writes() {
