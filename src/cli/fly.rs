@@ -45,6 +45,9 @@ pub struct FlyArgs {
 
 pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
     let cfg = Config::load(&args.config)?;
+    let Ok(live) = args.live.checked() else {
+        return Ok(ExitCode::from(EXIT_USAGE));
+    };
     let mission = MissionFile::load(&args.mission)?;
     // The arm policy is checked before any device is touched: a bad model refuses the flight.
     if let Err(e) = osprey::runtime::policy_goals::load(&cfg) {
@@ -115,7 +118,7 @@ pub fn run(args: FlyArgs) -> anyhow::Result<ExitCode> {
             arm_cycle_wait: osprey::runtime::run::ARM_CYCLE_WAIT,
             keep_trace: false,
             start_delay: std::time::Duration::ZERO,
-            live: args.live.options(),
+            live,
         },
     )
     .context("flight")?;

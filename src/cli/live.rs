@@ -20,6 +20,33 @@ pub struct LiveArgs {
 }
 
 impl LiveArgs {
+    /// The options, with the address proven bindable now (see `LiveOptions::probe`); the
+    /// error is printed, and the caller exits with a usage error.
+    pub fn checked(&self) -> Result<Option<LiveOptions>, ()> {
+        let Some(o) = self.options() else {
+            return Ok(None);
+        };
+        if !o.is_loopback() {
+            eprintln!(
+                "warning: live telemetry bound to {} (not loopback): anyone who can reach this \
+                 machine there can watch the flight",
+                o.addr
+            );
+        }
+        match o.probe() {
+            Ok(()) => Ok(Some(o)),
+            Err(e) => {
+                eprintln!(
+                    "error: {e}: {}",
+                    std::error::Error::source(&e)
+                        .map(|s| s.to_string())
+                        .unwrap_or_default()
+                );
+                Err(())
+            }
+        }
+    }
+
     pub fn options(&self) -> Option<LiveOptions> {
         let addr = self.live?;
         let mut o = LiveOptions::new(addr);

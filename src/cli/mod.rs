@@ -12,6 +12,7 @@ pub mod check;
 pub mod config;
 pub mod fly;
 mod live;
+mod live_watch;
 pub mod mocap;
 mod realtime;
 pub mod review;
@@ -50,6 +51,16 @@ pub enum Command {
     Review(review::ReviewArgs),
     /// Train the DDPG arm policy (`--features train`), or evaluate a model (`--eval`).
     Train(train::TrainArgs),
+    /// Watch a `--live` stream from the command line (a Foxglove WebSocket client).
+    #[command(subcommand)]
+    Live(LiveCmd),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum LiveCmd {
+    /// Connect to a `--live` server, subscribe to every channel and print each one's rate
+    /// every second, then the totals when the server closes (or after --seconds).
+    Watch(live_watch::WatchArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -63,6 +74,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Review(args) => review::run(args),
         Command::Train(args) => train::run(args),
         Command::Tune(args) => tune::run(args),
+        Command::Live(LiveCmd::Watch(args)) => live_watch::watch(args),
     }
 }
 

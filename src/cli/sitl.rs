@@ -435,6 +435,9 @@ fn autopilot_choice(
 fn wire(args: &SitlArgs, base: &Config, extra: &[Expectation]) -> anyhow::Result<ExitCode> {
     use osprey_sitl::wire::{self, WireError, WireOptions};
     use osprey_sitl::world::Pacing;
+    let Ok(live) = args.live.checked() else {
+        return Ok(ExitCode::from(EXIT_USAGE));
+    };
     if args.compare || args.attitude.is_some() {
         eprintln!("error: --compare and --attitude are fast-mode options (add --fast)");
         return Ok(ExitCode::from(EXIT_USAGE));
@@ -477,7 +480,7 @@ fn wire(args: &SitlArgs, base: &Config, extra: &[Expectation]) -> anyhow::Result
         starve: args.starve,
         personality,
         firmware,
-        live: args.live.options(),
+        live,
         ..WireOptions::default()
     };
     if !args.realtime && (args.starve.is_some() || args.start_delay_s.is_some()) {

@@ -76,6 +76,18 @@ impl LiveOptions {
     pub fn is_loopback(&self) -> bool {
         self.addr.ip().is_loopback()
     }
+
+    /// Bind the address and let it go: a port already taken (or an address that is not
+    /// this machine's) refuses the flight before any device is touched, instead of after
+    /// the arm's torque is on. (The server binds again when the log opens.)
+    pub fn probe(&self) -> Result<(), LiveError> {
+        std::net::TcpListener::bind(self.addr)
+            .map(drop)
+            .map_err(|source| LiveError::Probe {
+                addr: self.addr,
+                source,
+            })
+    }
 }
 
 impl Default for LiveOptions {
@@ -100,6 +112,12 @@ pub enum LiveError {
         topic: String,
         #[source]
         source: foxglove::FoxgloveError,
+    },
+    #[error("live telemetry: cannot serve on {addr} (address in use, or not this machine's?)")]
+    Probe {
+        addr: SocketAddr,
+        #[source]
+        source: io::Error,
     },
     #[error("live telemetry: cannot start the live thread")]
     Spawn(#[source] io::Error),

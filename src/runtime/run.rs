@@ -358,13 +358,6 @@ pub fn fly(cfg: &Config, opts: RunOptions) -> Result<RunReport, RunError> {
 
     // Log.
     let meta = LogMetadata::new(&opts.scenario, opts.mode, cfg, None)?;
-    if let Some(live) = opts.live.as_ref().filter(|l| !l.is_loopback()) {
-        eprintln!(
-            "warning: live telemetry bound to {} (not loopback): anyone who can reach this \
-             machine there can watch the flight",
-            live.addr
-        );
-    }
     let log = FlightLog::create_in(
         &opts.log_dir,
         &meta,

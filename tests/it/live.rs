@@ -447,3 +447,49 @@ fn the_foxglove_layout_shows_only_what_the_log_has() {
     }
     assert!(paths >= 12, "{paths} plotted paths");
 }
+
+#[test]
+fn osprey_live_watch_counts_what_the_flight_logged() {
+    let d = dir("watch");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_osprey"))
+        .args(["sitl", "--scenario", "hover-payload-steps"])
+        .args(["--live", "127.0.0.1:0", "--live-wait", "60"])
+        .arg("--log-dir")
+        .arg(&d)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (addr_tx, addr_rx) = mpsc::channel();
+    let err_thread = std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if let Some(a) = line.strip_prefix("live: Foxglove WebSocket on ws://") {
+                let _ = addr_tx.send(a.to_string());
+            }
+        }
+    });
+    let addr = addr_rx.recv_timeout(Duration::from_secs(60)).unwrap();
+    let watch = Command::new(env!("CARGO_BIN_EXE_osprey"))
+        .args(["live", "watch", &addr, "--quiet"])
+        .output()
+        .unwrap();
+    assert!(child.wait().unwrap().success());
+    let _ = err_thread.join();
+    let out = String::from_utf8_lossy(&watch.stdout);
+    assert!(watch.status.success(), "{out}");
+    assert!(out.starts_with("server closed after"), "{out}");
+    let logged = log_messages(&mcap_in(&d));
+    for (topic, msgs) in logged.iter().filter(|(t, _)| !t.starts_with("/sitl/")) {
+        let line = out
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(topic.as_str()))
+            .unwrap_or_else(|| panic!("{topic} not in\n{out}"));
+        let n: usize = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+        assert!(
+            n <= msgs.len() && msgs.len() - n <= 120,
+            "{topic}: {n} watched, {} logged",
+            msgs.len()
+        );
+    }
+}
