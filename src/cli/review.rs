@@ -36,6 +36,10 @@ pub struct ReviewArgs {
     /// Where the report goes (default: beside the log).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The autopilot's own log of the same flight (PX4 ULog .ulg; `osprey sitl` writes the
+    /// emulated PX4's beside its log): aligned by the thrust and drawn beside the companion's.
+    #[arg(long, value_name = "FILE.ulg")]
+    pub autopilot_log: Option<PathBuf>,
 }
 
 pub fn run(args: ReviewArgs) -> anyhow::Result<ExitCode> {
@@ -215,7 +219,25 @@ fn review_one(args: &ReviewArgs, log: &Path) -> anyhow::Result<ExitCode> {
         .file_name()
         .map(|s| s.to_string_lossy().to_string())
         .unwrap_or_default();
-    let html = review::report_html(&data, &card, &name);
+    let ap = args
+        .autopilot_log
+        .as_deref()
+        .map(|p| review::autopilot::AutopilotSection::load(p, &data));
+    match ap.as_ref().map(|a| &a.result) {
+        Some(Err(e)) => eprintln!("warning: {e}"),
+        Some(Ok((_, None))) => eprintln!(
+            "warning: the autopilot's log does not overlap this flight at any offset: not aligned"
+        ),
+        Some(Ok((a, Some(al)))) => println!(
+            "autopilot log: {} ({} setpoints), aligned by the thrust: companion t = autopilot t {:+.3} s, RMS thrust difference {:.4}",
+            a.format,
+            a.setpoints.len(),
+            al.offset_s,
+            al.thrust_rms
+        ),
+        None => {}
+    }
+    let html = review::report_html_with(&data, &card, &name, ap.as_ref());
     let html_path = dir.join(format!("{stem}.html"));
     std::fs::write(&html_path, &html)
         .with_context(|| format!("writing {}", html_path.display()))?;
@@ -234,7 +256,11 @@ fn review_one(args: &ReviewArgs, log: &Path) -> anyhow::Result<ExitCode> {
         started.elapsed().as_secs_f64()
     );
     if args.png {
-        let written = write_pngs(&review::figure_svgs(&data), &dir, &stem)?;
+        let mut figs = review::figure_svgs(&data);
+        if let Some(a) = &ap {
+            figs.extend(a.figure_svgs(&data));
+        }
+        let written = write_pngs(&figs, &dir, &stem)?;
         println!(
             "png: {written} figures as {}/{stem}-<figure>.png",
             dir.display()

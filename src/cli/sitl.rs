@@ -529,6 +529,14 @@ fn wire(args: &SitlArgs, base: &Config, extra: &[Expectation]) -> anyhow::Result
             f.card.wall_s,
             f.report.log_path.display()
         );
+        if let Some(u) = &f.autopilot_log {
+            eprintln!(
+                "autopilot log (the emulated PX4's ULog): {}; osprey review {} --autopilot-log {}",
+                u.display(),
+                f.report.log_path.display(),
+                u.display()
+            );
+        }
     }
     for e in &f.report.errors {
         eprintln!("warning: {e}");

@@ -23,6 +23,7 @@
 //!
 //! **Two flights** ([`compare`]): one report with both overlaid and a scorecard diff table.
 
+pub mod autopilot;
 pub mod browser;
 pub mod compare;
 pub mod svg;
@@ -1001,6 +1002,16 @@ pub fn report_html(
     card: &Result<ReviewCard, ReviewError>,
     log_name: &str,
 ) -> String {
+    report_html_with(d, card, log_name, None)
+}
+
+/// [`report_html`] with the autopilot's own log of the flight beside it.
+pub fn report_html_with(
+    d: &FlightLogData,
+    card: &Result<ReviewCard, ReviewError>,
+    log_name: &str,
+    autopilot: Option<&autopilot::AutopilotSection>,
+) -> String {
     let mut h = String::with_capacity(512 * 1024);
     let scen = d.meta.get("scenario").map(String::as_str).unwrap_or("?");
     let _ = write!(
@@ -1085,6 +1096,10 @@ pub fn report_html(
 
     h.push_str("<h2>Figures</h2><p id=\"plot-check\" data-ok=\"pending\">plots: checking…</p>");
     push_figures(&mut h, figures(d));
+    if let Some(a) = autopilot {
+        autopilot::section_html(&mut h, &a.path, &a.result);
+        push_figures(&mut h, a.figures(d));
+    }
 
     h.push_str("<h2>Events</h2>");
     if d.events.is_empty() {

@@ -681,3 +681,98 @@ fn given_two_logs_then_one_report_overlays_them_and_its_diff_table_equals_their_
     );
     assert_eq!(count(&dom, "data-drawn=\"yes\""), plots);
 }
+
+#[test]
+fn given_the_emulated_px4s_ulog_then_the_review_aligns_it_and_draws_the_autopilots_side() {
+    let (log, card) = flight();
+    let ulg = log.with_extension("ulg");
+    assert!(ulg.exists(), "no ULog beside {}", log.display());
+    // The reference parser reads the emulator's ULog: one vehicle_attitude_setpoint per
+    // setpoint the companion sent (but the last few, sent after the controller's last step).
+    let py = Command::new("python3")
+        .args([
+            "-c",
+            "import sys, json\nfrom pyulog import ULog\nu = ULog(sys.argv[1])\nprint(json.dumps({d.name: len(d.data['timestamp']) for d in u.data_list}))",
+        ])
+        .arg(&ulg)
+        .output();
+    match py {
+        Ok(o) if o.status.success() => {
+            let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+            let sent = card["setpoints_tx"].as_u64().unwrap();
+            let taken = v["vehicle_attitude_setpoint"].as_u64().unwrap();
+            assert!(
+                taken <= sent && sent - taken <= 5,
+                "{taken} taken of {sent} sent"
+            );
+            for topic in [
+                "vehicle_attitude",
+                "actuator_outputs",
+                "vehicle_visual_odometry",
+            ] {
+                assert!(v[topic].as_u64().unwrap() > 1000, "{topic}: {v}");
+            }
+        }
+        _ => {
+            assert!(
+                std::env::var("CI").is_err(),
+                "python3 with pyulog is required in CI (.ci/run installs it)"
+            );
+            eprintln!(
+                "SKIPPED (pyulog part): python3 with `pyulog` not found (pip install pyulog)"
+            );
+        }
+    }
+    let out = dir("autopilot-log");
+    let o = osprey(&[
+        "review",
+        log.to_str().unwrap(),
+        "--autopilot-log",
+        ulg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("autopilot log: PX4 ULog"))
+        .unwrap_or_else(|| panic!("{stdout}"));
+    let rms: f64 = line.rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(rms < 1e-3, "the autopilot took what was sent: {line}");
+    let html_path = out.join(format!(
+        "{}.html",
+        log.file_stem().unwrap().to_string_lossy()
+    ));
+    let html = std::fs::read_to_string(&html_path).unwrap();
+    for id in ["ap-thrust", "ap-pitch", "ap-outputs", "ap-height"] {
+        assert!(
+            html.contains(&format!("<figure class=\"plot\" id=\"fig-{id}\"")),
+            "{id} not drawn"
+        );
+    }
+    if let Some(c) = chromium() {
+        let plots = count(&html, "<figure class=\"plot\"");
+        let (dom, console) = load(&c, &html_path);
+        assert!(console.is_empty(), "console: {console:#?}");
+        assert!(dom.contains(&format!("plots drawn: {plots} of {plots}")));
+    }
+
+    // ArduPilot's DataFlash is refused by name, and the review goes on without it.
+    let bin = out.join("flight.bin");
+    std::fs::write(&bin, b"not read").unwrap();
+    let o = osprey(&[
+        "review",
+        log.to_str().unwrap(),
+        "--autopilot-log",
+        bin.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("ArduPilot DataFlash (.bin) is not read yet"),
+        "{}",
+        text(&o)
+    );
+}

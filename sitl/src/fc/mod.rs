@@ -32,6 +32,10 @@
 //! Deliberate difference from the real firmware, for testability: a heartbeat goes out at
 //! once on every mode or arming change.
 //!
+//! As PX4 it also writes the firmware's own flight log when asked (`FcConfig::ulog_path`,
+//! [`ulog`]): the attitude setpoint it took, its attitude, the rotor outputs, the vision it
+//! received and its status, in PX4's ULog format and names.
+//!
 //! The vehicle is behind [`vehicle::Vehicle`]: [`plant_vehicle::PlantVehicle`] flies the
 //! coupled plant through the emulated autopilot's inner loop (what SITL uses);
 //! [`vehicle::KinematicStandIn`] holds the last commanded attitude, for protocol-only tests.
@@ -52,6 +56,7 @@
 pub mod params;
 pub mod plant_vehicle;
 pub mod px4_failsafe;
+pub mod ulog;
 pub mod vehicle;
 
 use std::collections::{HashMap, VecDeque};
@@ -161,6 +166,8 @@ pub struct FcConfig {
     /// ([`FlightController::received`], [`FlightController::interpreted`]). Off for long runs
     /// (a soak), where the record would be the one thing that grows.
     pub record: bool,
+    /// PX4: write the firmware's own flight log (ULog, `fc::ulog`) here.
+    pub ulog_path: Option<std::path::PathBuf>,
 }
 
 impl FcConfig {
@@ -179,6 +186,7 @@ impl FcConfig {
             companion: Some((1, 191)),
             setpoint_latency_s: 0.0,
             record: true,
+            ulog_path: None,
         }
     }
 
@@ -649,6 +657,11 @@ struct Emulator {
     /// ArduPilot: GUID_TIMEOUT passed in GUIDED_NOGPS without a new target: level at the
     /// current heading, hold the altitude (climb rate 0), until the next target.
     guided_timed_out: bool,
+    /// PX4's own log (`FcConfig::ulog_path`), the next time its 100 Hz topics are due, and
+    /// the last (nav_state, arming_state) written.
+    ulog: Option<ulog::UlogWriter>,
+    ulog_next_s: f64,
+    ulog_status: Option<(u8, u8)>,
 }
 
 impl Emulator {
@@ -662,6 +675,27 @@ impl Emulator {
         let signing = cfg.signing.as_ref().map(|s| {
             SigningData::from_config(SigningConfig::new(s.key, 0, s.sign_outgoing, !s.require))
         });
+        // A log that cannot be created is no flight of the emulator's to stop: it is left
+        // out, and said so.
+        let ulog = match (&cfg.ulog_path, cfg.personality) {
+            (Some(p), Personality::Px4) => {
+                match ulog::UlogWriter::create(
+                    p,
+                    0,
+                    &[("sys_name", "PX4"), ("ver_sw", "osprey-sitl")],
+                ) {
+                    Ok(w) => Some(w),
+                    Err(e) => {
+                        eprintln!(
+                            "warning: emulated PX4: cannot write its ULog {}: {e}",
+                            p.display()
+                        );
+                        None
+                    }
+                }
+            }
+            _ => None,
+        };
         Self {
             cfg,
             sock,
@@ -691,6 +725,84 @@ impl Emulator {
             flown_since_arm: false,
             offboard_fallback: None,
             guided_timed_out: false,
+            ulog,
+            ulog_next_s: 0.0,
+            ulog_status: None,
+        }
+    }
+
+    /// PX4's log at `now`: attitude and outputs at 100 Hz, the status on change.
+    fn ulog_tick(&mut self, now: f64) {
+        let Some(w) = self.ulog.as_mut() else { return };
+        let t_us = (now.max(0.0) * 1e6) as u64;
+        let mut ok = true;
+        if now >= self.ulog_next_s {
+            self.ulog_next_s = now + 0.01;
+            let q = self.vehicle.attitude_ned_frd();
+            let qd = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
+            ok &= w
+                .data(
+                    "vehicle_attitude",
+                    ulog::Payload::default().u64(t_us).f32s(&qd),
+                )
+                .is_ok();
+            if let Some(speeds) = self.vehicle.rotor_speeds_rad_s() {
+                let mut out = [0f32; 16];
+                for (o, s) in out.iter_mut().zip(&speeds) {
+                    *o = *s as f32;
+                }
+                let n = u32::try_from(speeds.len().min(16)).unwrap_or(16);
+                ok &= w
+                    .data(
+                        "actuator_outputs",
+                        ulog::Payload::default().u64(t_us).u32(n).f32s(&out),
+                    )
+                    .is_ok();
+            }
+        }
+        let (mode, armed) = {
+            let o = lock(&self.shared.obs);
+            (o.mode, o.armed)
+        };
+        // nav_state as PX4 numbers it (vehicle_status.msg): OFFBOARD 14, AUTO_LAND 18,
+        // AUTO_LOITER 4, POSCTL 2, ALTCTL 1, MANUAL 0; arming_state 1 standby, 2 armed.
+        let nav = match mode {
+            m if m == PX4_OFFBOARD => 14,
+            m if m == self.land_mode() => 18,
+            m if (m >> 16) & 0xff == 4 && (m >> 24) == 3 => 4,
+            m if (m >> 16) & 0xff == 3 => 2,
+            m if (m >> 16) & 0xff == 2 => 1,
+            _ => 0,
+        };
+        let status = (nav, if armed { 2 } else { 1 });
+        if self.ulog_status != Some(status) {
+            self.ulog_status = Some(status);
+            if let Some(w) = self.ulog.as_mut() {
+                ok &= w
+                    .data(
+                        "vehicle_status",
+                        ulog::Payload::default().u64(t_us).u8(status.0).u8(status.1),
+                    )
+                    .is_ok();
+            }
+        }
+        if !ok {
+            eprintln!("warning: emulated PX4: its ULog stopped (write failed)");
+            self.ulog = None;
+        }
+    }
+
+    /// The setpoint the controller takes now, in PX4's `vehicle_attitude_setpoint`.
+    fn ulog_setpoint(&mut self, now: f64, d: &SET_ATTITUDE_TARGET_DATA) {
+        if let Some(w) = self.ulog.as_mut() {
+            let t_us = (now.max(0.0) * 1e6) as u64;
+            let p = ulog::Payload::default()
+                .u64(t_us)
+                .f32s(&d.q)
+                .f32s(&[0.0, 0.0, -d.thrust]);
+            if w.data("vehicle_attitude_setpoint", p).is_err() {
+                self.ulog = None;
+            }
         }
     }
 
@@ -1019,6 +1131,15 @@ impl Emulator {
             usec,
             pos_ned,
         });
+        if let Some(w) = self.ulog.as_mut() {
+            let p = ulog::Payload::default()
+                .u64((now.max(0.0) * 1e6) as u64)
+                .u64(usec)
+                .f32s(&[pos_ned.x as f32, pos_ned.y as f32, pos_ned.z as f32]);
+            if w.data("vehicle_visual_odometry", p).is_err() {
+                self.ulog = None;
+            }
+        }
     }
 
     /// The custom mode DO_SET_MODE's param2/param3 ask for.
@@ -1321,6 +1442,7 @@ impl Emulator {
             .is_some_and(|(due, _)| *due <= now + 1e-12)
         {
             if let Some((_, d)) = self.pending_targets.pop_front() {
+                self.ulog_setpoint(now, &d);
                 self.last_target = Some(d);
             }
         }
@@ -1365,6 +1487,7 @@ impl Emulator {
             let cmd = self.vehicle_command();
             self.vehicle.step(&cmd, dt);
         }
+        self.ulog_tick(now);
 
         // PX4's land detector / ArduPilot's land complete. ArduPilot disarms at once on the
         // ground in LAND (mode_land.cpp). PX4 disarms `COM_DISARM_LAND` (2 s; ≤ 0: never)

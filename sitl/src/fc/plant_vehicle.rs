@@ -403,6 +403,10 @@ impl PlantVehicle {
 }
 
 impl Vehicle for PlantVehicle {
+    fn rotor_speeds_rad_s(&self) -> Option<Vec<f64>> {
+        Some(self.plant.state().motor_rad_s.to_vec())
+    }
+
     fn step(&mut self, cmd: &VehicleCommand, dt_s: f64) {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return;

@@ -42,6 +42,11 @@ pub trait Vehicle: Send + std::any::Any {
     fn rates_frd_rad_s(&self) -> Vector3<f64>;
     /// The land detector: on the ground and settled (the autopilot disarms in its landing
     /// mode when this holds).
+    /// Rotor speeds, rad/s, in the vehicle's rotor order (PX4's `actuator_outputs` in the
+    /// emulator's ULog); `None` for a vehicle without rotors.
+    fn rotor_speeds_rad_s(&self) -> Option<Vec<f64>> {
+        None
+    }
     fn landed(&self) -> bool {
         false
     }

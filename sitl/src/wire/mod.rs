@@ -130,6 +130,18 @@ impl Default for WireOptions {
     }
 }
 
+/// The emulated PX4's ULog while the flight runs: removed if the flight ends before it is
+/// moved beside the companion's log.
+struct UlogTemp(Option<PathBuf>);
+
+impl Drop for UlogTemp {
+    fn drop(&mut self) {
+        if let Some(p) = self.0.take() {
+            let _ = std::fs::remove_file(p);
+        }
+    }
+}
+
 /// One truth sample per frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TruthRow {
@@ -151,6 +163,9 @@ pub struct TruthRow {
 #[derive(Debug)]
 pub struct WireFlight {
     pub card: Scorecard,
+    /// The emulated PX4's own flight log (ULog), beside the companion's (`None` for
+    /// ArduPilot and real firmware).
+    pub autopilot_log: Option<PathBuf>,
     pub report: RunReport,
     pub truth: Vec<TruthRow>,
     pub world_timeouts: u64,
@@ -312,6 +327,19 @@ pub fn run(
     wc.faults = opts.faults.clone();
     wc.record_traffic = opts.keep_trace;
     wc.mocap_duplicates = opts.mocap_duplicates;
+    // The emulated PX4 writes its own ULog, as the firmware does: into the temporary
+    // directory (the log directory is the companion's to create, or to refuse), moved beside
+    // the companion's log (same name, `.ulg`) once the flight is over, removed if it is not.
+    let mut ulog_tmp = UlogTemp(
+        (opts.firmware.is_none() && personality == Personality::Px4).then(|| {
+            std::env::temp_dir().join(format!(
+                "osprey-px4-{}-{}.ulg",
+                std::process::id(),
+                osprey::log::writer::unix_now_ns()
+            ))
+        }),
+    );
+    wc.ulog_path = ulog_tmp.0.clone();
     let clock = SimClock::new();
     clock.set(Stamp::ZERO);
     // In real time the world moves the clock as each frame goes out; in lockstep the
@@ -527,6 +555,14 @@ pub fn run(
         .with_plant(|p| (p.hardest_touchdown(), p.touchdown_count()))
         .unwrap_or((None, 0));
     drop(world);
+    let autopilot_log = ulog_tmp.0.take().and_then(|tmp| {
+        let to = report.log_path.with_extension("ulg");
+        let moved = std::fs::rename(&tmp, &to)
+            .or_else(|_| std::fs::copy(&tmp, &to).map(drop))
+            .is_ok();
+        let _ = std::fs::remove_file(&tmp);
+        moved.then_some(to)
+    });
     let setup = score_setup(scenario, opts, personality);
     let counts = score_counts(&report, wall.elapsed().as_secs_f64());
     let (ticks, truth_samples) = score_inputs(&report, &truth, &ee_b);
@@ -550,6 +586,7 @@ pub fn run(
     }
     Ok(WireFlight {
         card,
+        autopilot_log,
         report,
         truth,
         world_timeouts: stats.timeouts,

@@ -1,0 +1,579 @@
+//! The autopilot's own log of the flight beside the companion's
+//! (`osprey review FLIGHT.mcap --autopilot-log FLIGHT.ulg`): what the autopilot received
+//! against what Osprey sent, what it tracked, what it drove the motors with, and what its
+//! estimator made of the mocap.
+//!
+//! **Reading.** PX4's ULog (`.ulg`) is read with the `yule_log` crate (feature `ulog`),
+//! field by name, so a real PX4 log and the emulated PX4's (`osprey_sitl::fc::ulog`) read
+//! the same way: `vehicle_attitude_setpoint` (q_d, thrust_body), `vehicle_attitude` (q),
+//! `actuator_outputs` (output[], instance 0), `vehicle_visual_odometry` (position, the
+//! mocap as the autopilot received it) and `vehicle_local_position` (x, y, z: the EKF's
+//! estimate). ArduPilot's DataFlash (`.bin`) is refused by name (not read yet).
+//!
+//! **Aligning.** The two logs have different clocks (the autopilot's boot time, Osprey's
+//! flight clock) and nothing in either ties them together, so they are aligned by their
+//! data: the collective thrust Osprey sent (`/setpoint`, normalised) and the thrust the
+//! autopilot took (−`thrust_body[2]`) are resampled on a 10 ms grid and the offset with the
+//! smallest mean squared difference over the whole companion flight is taken (searched at
+//! 100 ms over every offset that keeps the flight inside the autopilot's log, then at 10 ms
+//! and 1 ms around the best). The offset includes the link's delay: it says when the
+//! autopilot acted on a setpoint. The residual (RMS thrust difference at the offset) is
+//! reported beside it: near zero when the autopilot took what was sent.
+
+use std::fmt::Write;
+use std::path::Path;
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use super::svg::{self, BLUE, GREEN, GREY, ORANGE, PURPLE, RED, Series, esc};
+use super::{Fig, chart, fig};
+use crate::frames::{EulerZxy, world_flu_quat_from_ned_frd, world_from_ned};
+use crate::log::reader::FlightLogData;
+
+/// What the review uses of an autopilot log, on the autopilot's clock (s since boot).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct AutopilotLog {
+    /// "PX4 ULog", …
+    pub format: String,
+    /// The attitude setpoint the controller took: time, body FRD → NED, thrust 0..1.
+    pub setpoints: Vec<(f64, UnitQuaternion<f64>, f64)>,
+    /// The attitude estimate: time, body FRD → NED.
+    pub attitude: Vec<(f64, UnitQuaternion<f64>)>,
+    /// Motor outputs (instance 0).
+    pub outputs: Vec<(f64, Vec<f64>)>,
+    /// External vision as received (NED, m).
+    pub vision: Vec<(f64, Vector3<f64>)>,
+    /// The EKF's local position (NED, m).
+    pub local_position: Vec<(f64, Vector3<f64>)>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum AutopilotLogError {
+    #[error("cannot read autopilot log {path}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("autopilot log {path}: not a readable ULog: {why}")]
+    Ulog { path: String, why: String },
+    #[error(
+        "autopilot log {path}: {what} is not read yet (PX4 ULog .ulg is); review the companion's log alone"
+    )]
+    Unsupported { path: String, what: &'static str },
+    #[error(
+        "autopilot log {path}: no attitude setpoint in it (vehicle_attitude_setpoint): nothing to align with"
+    )]
+    NoSetpoints { path: String },
+}
+
+/// Read an autopilot log, by its extension.
+pub fn read(path: &Path) -> Result<AutopilotLog, AutopilotLogError> {
+    let p = path.display().to_string();
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("ulg") => read_ulog(path),
+        Some("bin") | Some("BIN") => Err(AutopilotLogError::Unsupported {
+            path: p,
+            what: "ArduPilot DataFlash (.bin)",
+        }),
+        _ => Err(AutopilotLogError::Unsupported {
+            path: p,
+            what: "a file without the .ulg extension",
+        }),
+    }
+}
+
+#[cfg(feature = "ulog")]
+fn read_ulog(path: &Path) -> Result<AutopilotLog, AutopilotLogError> {
+    use yule_log::model::inst::FieldValue as V;
+    use yule_log::model::msg::UlogMessage;
+    let p = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|source| AutopilotLogError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    let bad = |why: String| AutopilotLogError::Ulog {
+        path: p.clone(),
+        why,
+    };
+    let parser = yule_log::builder::ULogParserBuilder::new(std::io::BufReader::new(file))
+        .set_subscription_allow_list([
+            "vehicle_attitude_setpoint",
+            "vehicle_attitude",
+            "actuator_outputs",
+            "vehicle_visual_odometry",
+            "vehicle_local_position",
+        ])
+        .build()
+        .map_err(|e| bad(e.to_string()))?;
+    let num = |v: &V| -> Option<f64> {
+        Some(match v {
+            V::ScalarF32(x) => f64::from(*x),
+            V::ScalarF64(x) => *x,
+            V::ScalarU8(x) => f64::from(*x),
+            V::ScalarU32(x) => f64::from(*x),
+            V::ScalarU64(x) => *x as f64,
+            V::ScalarI32(x) => f64::from(*x),
+            _ => return None,
+        })
+    };
+    let arr = |v: &V| -> Option<Vec<f64>> {
+        match v {
+            V::ArrayF32(a) => Some(a.iter().map(|x| f64::from(*x)).collect()),
+            V::ArrayF64(a) => Some(a.clone()),
+            _ => None,
+        }
+    };
+    let quat = |a: &[f64]| -> Option<UnitQuaternion<f64>> {
+        let q = nalgebra::Quaternion::new(*a.first()?, *a.get(1)?, *a.get(2)?, *a.get(3)?);
+        (q.coords.iter().all(|c| c.is_finite()) && q.norm() > 1e-3)
+            .then(|| UnitQuaternion::from_quaternion(q))
+    };
+    let mut log = AutopilotLog {
+        format: "PX4 ULog".into(),
+        ..AutopilotLog::default()
+    };
+    for m in parser {
+        let m = m.map_err(|e| bad(e.to_string()))?;
+        let UlogMessage::LoggedData(d) = m else {
+            continue;
+        };
+        let t = d.timestamp as f64 * 1e-6;
+        let field = |name: &str| {
+            d.data
+                .fields
+                .iter()
+                .find(|f| &*f.name == name)
+                .map(|f| &f.value)
+        };
+        match &*d.data.name {
+            "vehicle_attitude_setpoint" => {
+                let q = field("q_d").and_then(arr).and_then(|a| quat(&a));
+                let thrust = field("thrust_body")
+                    .and_then(arr)
+                    .and_then(|a| a.get(2).map(|z| -z));
+                if let (Some(q), Some(th)) = (q, thrust) {
+                    log.setpoints.push((t, q, th));
+                }
+            }
+            "vehicle_attitude" => {
+                if let Some(q) = field("q").and_then(arr).and_then(|a| quat(&a)) {
+                    log.attitude.push((t, q));
+                }
+            }
+            "actuator_outputs" if d.data.multi_id_index.unwrap_or(0) == 0 => {
+                let n = field("noutputs").and_then(num).unwrap_or(16.0) as usize;
+                if let Some(mut o) = field("output").and_then(arr) {
+                    o.truncate(n.min(16));
+                    log.outputs.push((t, o));
+                }
+            }
+            "vehicle_visual_odometry" => {
+                if let Some(a) = field("position").and_then(arr).filter(|a| a.len() >= 3) {
+                    log.vision.push((t, Vector3::new(a[0], a[1], a[2])));
+                }
+            }
+            "vehicle_local_position" => {
+                if let (Some(x), Some(y), Some(z)) = (
+                    field("x").and_then(num),
+                    field("y").and_then(num),
+                    field("z").and_then(num),
+                ) {
+                    log.local_position.push((t, Vector3::new(x, y, z)));
+                }
+            }
+            _ => {}
+        }
+    }
+    if log.setpoints.is_empty() {
+        return Err(AutopilotLogError::NoSetpoints { path: p });
+    }
+    Ok(log)
+}
+
+#[cfg(not(feature = "ulog"))]
+fn read_ulog(path: &Path) -> Result<AutopilotLog, AutopilotLogError> {
+    Err(AutopilotLogError::Unsupported {
+        path: path.display().to_string(),
+        what: "PX4 ULog in this build (osprey-lib without feature `ulog`)",
+    })
+}
+
+/// How the autopilot's clock maps onto the companion's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Alignment {
+    /// Companion flight clock = autopilot time + `offset_s`.
+    pub offset_s: f64,
+    /// RMS of (thrust taken − thrust sent) at that offset, over the companion's flight.
+    pub thrust_rms: f64,
+    /// Grid samples compared.
+    pub samples: usize,
+}
+
+const GRID_S: f64 = 0.01;
+
+/// `pts` (sorted by time) sampled at t0 + k·dt by linear interpolation, k < n.
+fn resample(pts: &[(f64, f64)], t0: f64, dt: f64, n: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(n);
+    let mut j = 0;
+    for k in 0..n {
+        let t = t0 + k as f64 * dt;
+        while j + 1 < pts.len() && pts[j + 1].0 <= t {
+            j += 1;
+        }
+        let v = match (pts.get(j), pts.get(j + 1)) {
+            (Some(a), Some(b)) if b.0 > a.0 && t >= a.0 => {
+                a.1 + (b.1 - a.1) * ((t - a.0) / (b.0 - a.0)).clamp(0.0, 1.0)
+            }
+            (Some(a), _) => a.1,
+            _ => f64::NAN,
+        };
+        out.push(v);
+    }
+    out
+}
+
+/// Mean squared difference of `sent` against `taken` shifted by `offset` (companion = ap +
+/// offset), sampled every `step` of the companion's grid.
+fn cost(sent: &[(f64, f64)], taken: &[(f64, f64)], offset: f64, stride: usize) -> f64 {
+    let (Some(first), Some(last)) = (sent.first(), sent.last()) else {
+        return f64::INFINITY;
+    };
+    let n = ((last.0 - first.0) / GRID_S) as usize;
+    let a = resample(sent, first.0, GRID_S, n);
+    let b = resample(taken, first.0 - offset, GRID_S, n);
+    let (mut s, mut m) = (0.0, 0usize);
+    for k in (0..n).step_by(stride.max(1)) {
+        let d = a[k] - b[k];
+        if d.is_finite() {
+            s += d * d;
+            m += 1;
+        }
+    }
+    if m == 0 { f64::INFINITY } else { s / m as f64 }
+}
+
+/// Align the autopilot's log with the companion's by the thrust (see the module docs);
+/// `None` when either has no setpoints or the companion's flight does not fit in the
+/// autopilot's log at any offset.
+pub fn align(d: &FlightLogData, ap: &AutopilotLog) -> Option<Alignment> {
+    let sent: Vec<(f64, f64)> = d
+        .setpoint
+        .iter()
+        .map(|s| (s.msg.sent_t_s, s.msg.thrust_norm))
+        .filter(|(t, v)| t.is_finite() && v.is_finite())
+        .collect();
+    let taken: Vec<(f64, f64)> = ap.setpoints.iter().map(|(t, _, th)| (*t, *th)).collect();
+    let (sf, sl) = (sent.first()?.0, sent.last()?.0);
+    let (tf, tl) = (taken.first()?.0, taken.last()?.0);
+    // Offsets that keep the flight [sf, sl] inside the autopilot's [tf, tl].
+    let (lo, hi) = (sl - tl, sf - tf);
+    if lo > hi + 1e-9 {
+        return None;
+    }
+    let search = |from: f64, to: f64, step: f64, stride: usize| -> f64 {
+        let n = (((to - from) / step).ceil() as usize).max(1);
+        (0..=n)
+            .map(|k| (from + k as f64 * step).min(to))
+            .map(|o| (o, cost(&sent, &taken, o, stride)))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map_or(from, |(o, _)| o)
+    };
+    let coarse = search(lo, hi, 0.1, 10);
+    let mid = search((coarse - 0.1).max(lo), (coarse + 0.1).min(hi), GRID_S, 2);
+    let fine = search((mid - GRID_S).max(lo), (mid + GRID_S).min(hi), 0.001, 1);
+    let mse = cost(&sent, &taken, fine, 1);
+    Some(Alignment {
+        offset_s: fine,
+        thrust_rms: mse.sqrt(),
+        samples: ((sl - sf) / GRID_S) as usize,
+    })
+}
+
+fn pitch(q_ned_frd: &UnitQuaternion<f64>) -> f64 {
+    EulerZxy::from_quaternion(&world_flu_quat_from_ned_frd(q_ned_frd)).pitch_rad
+}
+
+/// The figures of the autopilot's side, on the companion's flight clock, clipped to the
+/// companion's flight.
+pub(super) fn figures(d: &FlightLogData, ap: &AutopilotLog, al: &Alignment) -> Vec<Fig> {
+    let o = al.offset_s;
+    let (t0, t1) = match (d.timing.first(), d.timing.last()) {
+        (Some(a), Some(b)) => (a.msg.t_s, b.msg.t_s),
+        _ => (f64::NEG_INFINITY, f64::INFINITY),
+    };
+    let inside = |t: f64| t >= t0 && t <= t1;
+    let mut figs = Vec::new();
+    let sent: Vec<(f64, f64)> = d
+        .setpoint
+        .iter()
+        .map(|s| (s.msg.sent_t_s, s.msg.thrust_norm))
+        .collect();
+    let taken: Vec<(f64, f64)> = ap
+        .setpoints
+        .iter()
+        .map(|(t, _, th)| (t + o, *th))
+        .filter(|(t, _)| inside(*t))
+        .collect();
+    figs.push(fig(
+        "ap-thrust",
+        &format!(
+            "thrust: sent by Osprey vs taken by the autopilot ({}, aligned by {:+.3} s, RMS difference {:.4})",
+            ap.format, o, al.thrust_rms
+        ),
+        svg::line_chart(&chart(
+            "thrust, normalised",
+            "0..1",
+            vec![
+                Series::new("sent (/setpoint)", BLUE, sent),
+                Series::new("taken (vehicle_attitude_setpoint)", ORANGE, taken).dashed(),
+            ],
+            &[],
+        )),
+        "no setpoint in one of the logs",
+    ));
+    let sp_sent: Vec<(f64, f64)> = d
+        .setpoint
+        .iter()
+        .map(|s| (s.msg.sent_t_s, s.msg.euler_zxy_rad.pitch))
+        .collect();
+    let sp_taken: Vec<(f64, f64)> = ap
+        .setpoints
+        .iter()
+        .map(|(t, q, _)| (t + o, pitch(q)))
+        .filter(|(t, _)| inside(*t))
+        .collect();
+    let tracked: Vec<(f64, f64)> = ap
+        .attitude
+        .iter()
+        .map(|(t, q)| (t + o, pitch(q)))
+        .filter(|(t, _)| inside(*t))
+        .collect();
+    figs.push(fig(
+        "ap-pitch",
+        "pitch θ (z-x-y Euler): setpoint sent, setpoint the autopilot took, attitude it tracked",
+        svg::line_chart(&chart(
+            "pitch: setpoint and tracking",
+            "rad",
+            vec![
+                Series::new("sent", BLUE, sp_sent),
+                Series::new("taken", ORANGE, sp_taken).dashed(),
+                Series::new("tracked (vehicle_attitude)", GREEN, tracked),
+            ],
+            &[],
+        )),
+        "no attitude in the autopilot's log",
+    ));
+    let colors = [BLUE, ORANGE, GREEN, PURPLE, RED, GREY];
+    let n_out = ap.outputs.first().map_or(0, |(_, v)| v.len()).min(8);
+    let outs: Vec<Series> = (0..n_out)
+        .map(|i| {
+            Series::new(
+                &format!("output[{i}]"),
+                colors[i % colors.len()],
+                ap.outputs
+                    .iter()
+                    .map(|(t, v)| (t + o, v.get(i).copied().unwrap_or(f64::NAN)))
+                    .filter(|(t, _)| inside(*t))
+                    .collect(),
+            )
+        })
+        .collect();
+    figs.push(fig(
+        "ap-outputs",
+        "motor outputs (actuator_outputs)",
+        (!outs.is_empty())
+            .then(|| svg::line_chart(&chart("motor outputs", "output", outs, &[])))
+            .flatten(),
+        "no actuator_outputs in the autopilot's log",
+    ));
+    // The autopilot's view of the position against the mocap (world z up).
+    let mocap: Vec<(f64, f64)> = d
+        .mocap_vehicle
+        .iter()
+        .map(|m| (m.msg.t_s, m.msg.pose.position.z))
+        .collect();
+    let mut est = vec![Series::new("mocap (companion)", BLUE, mocap)];
+    for (name, pts, color) in [
+        ("vision as received", &ap.vision, ORANGE),
+        ("EKF local position", &ap.local_position, GREEN),
+    ] {
+        let s: Vec<(f64, f64)> = pts
+            .iter()
+            .map(|(t, p)| (t + o, world_from_ned(*p).z))
+            .filter(|(t, _)| inside(*t))
+            .collect();
+        if !s.is_empty() {
+            est.push(Series::new(name, color, s).dashed());
+        }
+    }
+    figs.push(fig(
+        "ap-height",
+        "height: the mocap against the autopilot's vision input and estimate",
+        (est.len() >= 2)
+            .then(|| svg::line_chart(&chart("height z (world, up)", "m", est, &[])))
+            .flatten(),
+        "no vision or local position in the autopilot's log",
+    ));
+    figs
+}
+
+/// The autopilot's log as the review takes it: its path, and what was read and aligned (or
+/// why not).
+pub struct AutopilotSection {
+    pub path: String,
+    pub result: Result<(AutopilotLog, Option<Alignment>), String>,
+}
+
+impl AutopilotSection {
+    /// Read `path` and align it with `d`.
+    pub fn load(path: &Path, d: &FlightLogData) -> Self {
+        Self {
+            path: path.display().to_string(),
+            result: read(path)
+                .map(|ap| {
+                    let al = align(d, &ap);
+                    (ap, al)
+                })
+                .map_err(|e| e.to_string()),
+        }
+    }
+
+    /// The section's figures (none when it was not read or not aligned).
+    pub(super) fn figures(&self, d: &FlightLogData) -> Vec<Fig> {
+        match &self.result {
+            Ok((ap, Some(al))) => figures(d, ap, al),
+            _ => Vec::new(),
+        }
+    }
+
+    /// The SVGs of its figures, by id (for `--png`).
+    pub fn figure_svgs(&self, d: &FlightLogData) -> Vec<(&'static str, String)> {
+        self.figures(d)
+            .into_iter()
+            .filter_map(|f| f.svg.ok().map(|s| (f.id, s)))
+            .collect()
+    }
+}
+
+/// The report's section about the autopilot's log.
+pub(super) fn section_html(
+    h: &mut String,
+    path: &str,
+    r: &Result<(AutopilotLog, Option<Alignment>), String>,
+) {
+    h.push_str("<h2>The autopilot's log</h2>");
+    match r {
+        Err(e) => {
+            let _ = write!(h, "<p class=\"warn\">{}</p>", esc(e));
+        }
+        Ok((ap, None)) => {
+            let _ = write!(
+                h,
+                "<p class=\"warn\"><code>{}</code> ({}, {} setpoints) does not overlap this flight at any offset: not aligned.</p>",
+                esc(path),
+                esc(&ap.format),
+                ap.setpoints.len()
+            );
+        }
+        Ok((ap, Some(al))) => {
+            let _ = write!(
+                h,
+                "<p><code>{}</code> ({}): {} setpoints, {} attitude samples, {} output samples, {} vision samples, {} EKF positions. Aligned by the thrust: companion t = autopilot t {:+.3} s (RMS thrust difference {:.4} over {} samples of 10 ms).</p>",
+                esc(path),
+                esc(&ap.format),
+                ap.setpoints.len(),
+                ap.attitude.len(),
+                ap.outputs.len(),
+                ap.vision.len(),
+                ap.local_position.len(),
+                al.offset_s,
+                al.thrust_rms,
+                al.samples
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_interpolates_and_holds_the_ends() {
+        let pts = [(0.0, 0.0), (1.0, 1.0), (2.0, 0.0)];
+        let r = resample(&pts, -0.5, 0.5, 7);
+        assert_eq!(r, vec![0.0, 0.0, 0.5, 1.0, 0.5, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_shifted_copy_of_the_thrust_aligns_to_its_shift() {
+        // A thrust history with structure (steps and a ramp), seen by the autopilot 123.456 s
+        // into its boot: the search finds the shift to the millisecond.
+        let sent: Vec<(f64, f64)> = (0..3000)
+            .map(|k| {
+                let t = k as f64 / 120.0;
+                (
+                    t,
+                    0.5 + 0.1 * (t * 0.7).sin() + if (8.0..9.0).contains(&t) { 0.2 } else { 0.0 },
+                )
+            })
+            .collect();
+        let shift = 123.456;
+        let taken: Vec<(f64, f64)> = (0..40_000)
+            .map(|k| {
+                let t = k as f64 / 250.0;
+                let tc = t - shift;
+                let v = resample(&sent, tc, 1.0, 1)[0];
+                (t, if (0.0..25.0).contains(&tc) { v } else { 0.3 })
+            })
+            .collect();
+        let (lo, hi) = (
+            sent[sent.len() - 1].0 - taken[taken.len() - 1].0,
+            sent[0].0 - taken[0].0,
+        );
+        assert!(lo <= -shift && -shift <= hi);
+        let mut d = FlightLogData::default();
+        for (t, v) in &sent {
+            d.setpoint.push(crate::log::reader::Stamped {
+                log_time_ns: 0,
+                msg: crate::log::channels::SetpointMsg {
+                    t_s: *t,
+                    seq: 0,
+                    att_w_flu: crate::log::channels::Quat {
+                        x: 0.0,
+                        y: 0.0,
+                        z: 0.0,
+                        w: 1.0,
+                    },
+                    euler_zxy_rad: crate::log::channels::Rpy {
+                        roll: 0.0,
+                        pitch: 0.0,
+                        yaw: 0.0,
+                    },
+                    thrust_n: 0.0,
+                    thrust_norm: *v,
+                    sent_t_s: *t,
+                },
+            });
+        }
+        let ap = AutopilotLog {
+            setpoints: taken
+                .iter()
+                .map(|(t, v)| (*t, UnitQuaternion::identity(), *v))
+                .collect(),
+            ..AutopilotLog::default()
+        };
+        let al = align(&d, &ap).unwrap();
+        assert!((al.offset_s + shift).abs() < 0.002, "{al:?}");
+        assert!(al.thrust_rms < 0.01, "{al:?}");
+    }
+
+    #[test]
+    fn dataflash_and_unknown_files_are_refused_by_name() {
+        let e = read(Path::new("flight.bin")).unwrap_err().to_string();
+        assert!(e.contains("ArduPilot DataFlash"), "{e}");
+        let e = read(Path::new("flight.csv")).unwrap_err().to_string();
+        assert!(e.contains(".ulg"), "{e}");
+    }
+}
