@@ -70,6 +70,25 @@ fn read(path: &Path) -> Result<reader::FlightLogData, ExitCode> {
     }
 }
 
+/// `--out`, or the log's own directory; made if missing.
+fn out_dir(args: &ReviewArgs, log: &Path) -> anyhow::Result<PathBuf> {
+    let dir = match &args.out {
+        Some(d) => d.clone(),
+        None => log
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from(".")),
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    Ok(dir)
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default()
+}
+
 fn stem(p: &Path) -> String {
     p.file_stem()
         .map(|s| s.to_string_lossy().to_string())
@@ -94,20 +113,8 @@ fn compare(args: &ReviewArgs, a: &Path, b: &Path) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
-    let dir = match &args.out {
-        Some(d) => d.clone(),
-        None => a
-            .parent()
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| PathBuf::from(".")),
-    };
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let name = |p: &Path| {
-        p.file_name()
-            .map(|s| s.to_string_lossy().to_string())
-            .unwrap_or_default()
-    };
-    let (na, nb) = (name(a), name(b));
+    let dir = out_dir(args, a)?;
+    let (na, nb) = (file_name(a), file_name(b));
     let html = review::compare::compare_html(
         &review::compare::Flight {
             name: &na,
@@ -206,19 +213,9 @@ fn review_one(args: &ReviewArgs, log: &Path) -> anyhow::Result<ExitCode> {
         };
     }
 
-    let dir = match &args.out {
-        Some(d) => d.clone(),
-        None => log
-            .parent()
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| PathBuf::from(".")),
-    };
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let dir = out_dir(args, log)?;
     let stem = stem(log);
-    let name = log
-        .file_name()
-        .map(|s| s.to_string_lossy().to_string())
-        .unwrap_or_default();
+    let name = file_name(log);
     let ap = args
         .autopilot_log
         .as_deref()

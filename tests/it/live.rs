@@ -113,14 +113,21 @@ fn watch(addr: SocketAddr, channels: usize) -> BTreeMap<String, Vec<(u64, Vec<u8
     got
 }
 
-#[test]
-fn a_foxglove_client_of_osprey_sitl_live_receives_every_channel_as_logged() {
-    let d = dir("serve");
+/// `osprey sitl --json --scenario hover-payload-steps --live 127.0.0.1:0 --live-wait 60`
+/// into `d`: the child, the address it serves on (from stderr), and a thread that collects
+/// the rest of stderr.
+fn spawn_live_sitl(
+    d: &Path,
+) -> (
+    std::process::Child,
+    SocketAddr,
+    std::thread::JoinHandle<String>,
+) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_osprey"))
         .args(["sitl", "--json", "--scenario", "hover-payload-steps"])
         .args(["--live", "127.0.0.1:0", "--live-wait", "60"])
         .arg("--log-dir")
-        .arg(&d)
+        .arg(d)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -142,6 +149,13 @@ fn a_foxglove_client_of_osprey_sitl_live_receives_every_channel_as_logged() {
     let addr = addr_rx
         .recv_timeout(Duration::from_secs(60))
         .expect("the live address on stderr");
+    (child, addr, err_thread)
+}
+
+#[test]
+fn a_foxglove_client_of_osprey_sitl_live_receives_every_channel_as_logged() {
+    let d = dir("serve");
+    let (child, addr, err_thread) = spawn_live_sitl(&d);
     // 12 JSON channels + /tf + /scene: the log's.
     let live = watch(addr, osprey::log::channels::CHANNELS.len() + 2);
     let out = child.wait_with_output().unwrap();
@@ -451,30 +465,13 @@ fn the_foxglove_layout_shows_only_what_the_log_has() {
 #[test]
 fn osprey_live_watch_counts_what_the_flight_logged() {
     let d = dir("watch");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_osprey"))
-        .args(["sitl", "--scenario", "hover-payload-steps"])
-        .args(["--live", "127.0.0.1:0", "--live-wait", "60"])
-        .arg("--log-dir")
-        .arg(&d)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = child.stderr.take().unwrap();
-    let (addr_tx, addr_rx) = mpsc::channel();
-    let err_thread = std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if let Some(a) = line.strip_prefix("live: Foxglove WebSocket on ws://") {
-                let _ = addr_tx.send(a.to_string());
-            }
-        }
-    });
-    let addr = addr_rx.recv_timeout(Duration::from_secs(60)).unwrap();
+    let (child, addr, err_thread) = spawn_live_sitl(&d);
+    let addr = addr.to_string();
     let watch = Command::new(env!("CARGO_BIN_EXE_osprey"))
         .args(["live", "watch", &addr, "--quiet"])
         .output()
         .unwrap();
-    assert!(child.wait().unwrap().success());
+    assert!(child.wait_with_output().unwrap().status.success());
     let _ = err_thread.join();
     let out = String::from_utf8_lossy(&watch.stdout);
     assert!(watch.status.success(), "{out}");
