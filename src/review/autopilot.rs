@@ -3,9 +3,8 @@
 //! against what Osprey sent, what it tracked, what it drove the motors with, and what its
 //! estimator made of the mocap.
 //!
-//! **Reading.** PX4's ULog (`.ulg`) is read with the `yule_log` crate (feature `ulog`),
-//! field by name, so a real PX4 log and the emulated PX4's (`osprey_sitl::fc::ulog`) read
-//! the same way: `vehicle_attitude_setpoint` (q_d, thrust_body), `vehicle_attitude` (q),
+//! **Reading.** PX4's ULog (`.ulg`) is read by [`super::ulog`], field by name, so a real
+//! PX4 log and the emulated PX4's (`osprey_sitl::fc::ulog`) read the same way: `vehicle_attitude_setpoint` (q_d, thrust_body), `vehicle_attitude` (q),
 //! `actuator_outputs` (output[], instance 0), `vehicle_visual_odometry` (position, the
 //! mocap as the autopilot received it) and `vehicle_local_position` (x, y, z: the EKF's
 //! estimate). ArduPilot's DataFlash (`.bin`) is refused by name (not read yet).
@@ -83,47 +82,12 @@ pub fn read(path: &Path) -> Result<AutopilotLog, AutopilotLogError> {
     }
 }
 
-#[cfg(feature = "ulog")]
 fn read_ulog(path: &Path) -> Result<AutopilotLog, AutopilotLogError> {
-    use yule_log::model::inst::FieldValue as V;
-    use yule_log::model::msg::UlogMessage;
     let p = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|source| AutopilotLogError::Io {
+    let bytes = std::fs::read(path).map_err(|source| AutopilotLogError::Io {
         path: p.clone(),
         source,
     })?;
-    let bad = |why: String| AutopilotLogError::Ulog {
-        path: p.clone(),
-        why,
-    };
-    let parser = yule_log::builder::ULogParserBuilder::new(std::io::BufReader::new(file))
-        .set_subscription_allow_list([
-            "vehicle_attitude_setpoint",
-            "vehicle_attitude",
-            "actuator_outputs",
-            "vehicle_visual_odometry",
-            "vehicle_local_position",
-        ])
-        .build()
-        .map_err(|e| bad(e.to_string()))?;
-    let num = |v: &V| -> Option<f64> {
-        Some(match v {
-            V::ScalarF32(x) => f64::from(*x),
-            V::ScalarF64(x) => *x,
-            V::ScalarU8(x) => f64::from(*x),
-            V::ScalarU32(x) => f64::from(*x),
-            V::ScalarU64(x) => *x as f64,
-            V::ScalarI32(x) => f64::from(*x),
-            _ => return None,
-        })
-    };
-    let arr = |v: &V| -> Option<Vec<f64>> {
-        match v {
-            V::ArrayF32(a) => Some(a.iter().map(|x| f64::from(*x)).collect()),
-            V::ArrayF64(a) => Some(a.clone()),
-            _ => None,
-        }
-    };
     let quat = |a: &[f64]| -> Option<UnitQuaternion<f64>> {
         let q = nalgebra::Quaternion::new(*a.first()?, *a.get(1)?, *a.get(2)?, *a.get(3)?);
         (q.coords.iter().all(|c| c.is_finite()) && q.norm() > 1e-3)
@@ -133,70 +97,58 @@ fn read_ulog(path: &Path) -> Result<AutopilotLog, AutopilotLogError> {
         format: "PX4 ULog".into(),
         ..AutopilotLog::default()
     };
-    for m in parser {
-        let m = m.map_err(|e| bad(e.to_string()))?;
-        let UlogMessage::LoggedData(d) = m else {
-            continue;
+    let topics = [
+        "vehicle_attitude_setpoint",
+        "vehicle_attitude",
+        "actuator_outputs",
+        "vehicle_visual_odometry",
+        "vehicle_local_position",
+    ];
+    super::ulog::read(&bytes, &topics, |s| {
+        let Some(t) = s.num("timestamp").map(|us| us * 1e-6) else {
+            return;
         };
-        let t = d.timestamp as f64 * 1e-6;
-        let field = |name: &str| {
-            d.data
-                .fields
-                .iter()
-                .find(|f| &*f.name == name)
-                .map(|f| &f.value)
-        };
-        match &*d.data.name {
+        match s.topic {
             "vehicle_attitude_setpoint" => {
-                let q = field("q_d").and_then(arr).and_then(|a| quat(&a));
-                let thrust = field("thrust_body")
-                    .and_then(arr)
-                    .and_then(|a| a.get(2).map(|z| -z));
+                let q = s.nums("q_d").and_then(|a| quat(&a));
+                let thrust = s.nums("thrust_body").and_then(|a| a.get(2).map(|z| -z));
                 if let (Some(q), Some(th)) = (q, thrust) {
                     log.setpoints.push((t, q, th));
                 }
             }
             "vehicle_attitude" => {
-                if let Some(q) = field("q").and_then(arr).and_then(|a| quat(&a)) {
+                if let Some(q) = s.nums("q").and_then(|a| quat(&a)) {
                     log.attitude.push((t, q));
                 }
             }
-            "actuator_outputs" if d.data.multi_id_index.unwrap_or(0) == 0 => {
-                let n = field("noutputs").and_then(num).unwrap_or(16.0) as usize;
-                if let Some(mut o) = field("output").and_then(arr) {
-                    o.truncate(n.min(16));
+            "actuator_outputs" if s.multi_id == 0 => {
+                let n = s.num("noutputs").unwrap_or(16.0).clamp(0.0, 16.0) as usize;
+                if let Some(mut o) = s.nums("output") {
+                    o.truncate(n);
                     log.outputs.push((t, o));
                 }
             }
             "vehicle_visual_odometry" => {
-                if let Some(a) = field("position").and_then(arr).filter(|a| a.len() >= 3) {
+                if let Some(a) = s.nums("position").filter(|a| a.len() >= 3) {
                     log.vision.push((t, Vector3::new(a[0], a[1], a[2])));
                 }
             }
             "vehicle_local_position" => {
-                if let (Some(x), Some(y), Some(z)) = (
-                    field("x").and_then(num),
-                    field("y").and_then(num),
-                    field("z").and_then(num),
-                ) {
+                if let (Some(x), Some(y), Some(z)) = (s.num("x"), s.num("y"), s.num("z")) {
                     log.local_position.push((t, Vector3::new(x, y, z)));
                 }
             }
             _ => {}
         }
-    }
+    })
+    .map_err(|e| AutopilotLogError::Ulog {
+        path: p.clone(),
+        why: e.to_string(),
+    })?;
     if log.setpoints.is_empty() {
         return Err(AutopilotLogError::NoSetpoints { path: p });
     }
     Ok(log)
-}
-
-#[cfg(not(feature = "ulog"))]
-fn read_ulog(path: &Path) -> Result<AutopilotLog, AutopilotLogError> {
-    Err(AutopilotLogError::Unsupported {
-        path: path.display().to_string(),
-        what: "PX4 ULog in this build (osprey-lib without feature `ulog`)",
-    })
 }
 
 /// How the autopilot's clock maps onto the companion's.

@@ -27,6 +27,7 @@ pub mod autopilot;
 pub mod browser;
 pub mod compare;
 pub mod svg;
+pub mod ulog;
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write;

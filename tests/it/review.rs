@@ -712,6 +712,16 @@ fn given_the_emulated_px4s_ulog_then_the_review_aligns_it_and_draws_the_autopilo
             ] {
                 assert!(v[topic].as_u64().unwrap() > 1000, "{topic}: {v}");
             }
+            // Osprey's ULog reader and the reference parser agree, topic by topic.
+            let ours = review::autopilot::read(&ulg).unwrap();
+            for (topic, n) in [
+                ("vehicle_attitude_setpoint", ours.setpoints.len()),
+                ("vehicle_attitude", ours.attitude.len()),
+                ("actuator_outputs", ours.outputs.len()),
+                ("vehicle_visual_odometry", ours.vision.len()),
+            ] {
+                assert_eq!(v[topic].as_u64(), Some(n as u64), "{topic}");
+            }
         }
         _ => {
             assert!(
