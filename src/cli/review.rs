@@ -70,6 +70,15 @@ fn read(path: &Path) -> Result<reader::FlightLogData, ExitCode> {
     }
 }
 
+fn report_line(path: &Path, html: &str, started: Instant) {
+    println!(
+        "report: {} ({} kB, built in {:.2} s)",
+        path.display(),
+        html.len().div_ceil(1024),
+        started.elapsed().as_secs_f64()
+    );
+}
+
 /// `--out`, or the log's own directory; made if missing.
 fn out_dir(args: &ReviewArgs, log: &Path) -> anyhow::Result<PathBuf> {
     let dir = match &args.out {
@@ -135,12 +144,7 @@ fn compare(args: &ReviewArgs, a: &Path, b: &Path) -> anyhow::Result<ExitCode> {
     for (k, va, vb, d) in review::compare::diff_rows(&ca, &cb) {
         println!("{k:<20} {va:>16} {vb:>16} {d:>12}");
     }
-    println!(
-        "report: {} ({} kB, built in {:.2} s)",
-        html_path.display(),
-        html.len().div_ceil(1024),
-        started.elapsed().as_secs_f64()
-    );
+    report_line(&html_path, &html, started);
     if args.png {
         let figs = review::compare::figure_svgs(&da, &db);
         let written = write_pngs(&figs, &dir, &out_stem)?;
@@ -246,12 +250,7 @@ fn review_one(args: &ReviewArgs, log: &Path) -> anyhow::Result<ExitCode> {
         }
         Err(e) => eprintln!("warning: no scorecard: {e}"),
     }
-    println!(
-        "report: {} ({} kB, built in {:.2} s)",
-        html_path.display(),
-        html.len().div_ceil(1024),
-        started.elapsed().as_secs_f64()
-    );
+    report_line(&html_path, &html, started);
     if args.png {
         let mut figs = review::figure_svgs(&data);
         if let Some(a) = &ap {

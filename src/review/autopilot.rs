@@ -185,15 +185,11 @@ fn resample(pts: &[(f64, f64)], t0: f64, dt: f64, n: usize) -> Vec<f64> {
     out
 }
 
-/// Mean squared difference of `sent` against `taken` shifted by `offset` (companion = ap +
-/// offset), sampled every `step` of the companion's grid.
-fn cost(sent: &[(f64, f64)], taken: &[(f64, f64)], offset: f64, stride: usize) -> f64 {
-    let (Some(first), Some(last)) = (sent.first(), sent.last()) else {
-        return f64::INFINITY;
-    };
-    let n = ((last.0 - first.0) / GRID_S) as usize;
-    let a = resample(sent, first.0, GRID_S, n);
-    let b = resample(taken, first.0 - offset, GRID_S, n);
+/// Mean squared difference of the sent thrust `a` (already on the 10 ms grid from `t0`)
+/// against `taken` shifted by `offset` (companion = ap + offset), every `stride` samples.
+fn cost(a: &[f64], t0: f64, taken: &[(f64, f64)], offset: f64, stride: usize) -> f64 {
+    let n = a.len();
+    let b = resample(taken, t0 - offset, GRID_S, n);
     let (mut s, mut m) = (0.0, 0usize);
     for k in (0..n).step_by(stride.max(1)) {
         let d = a[k] - b[k];
@@ -223,18 +219,20 @@ pub fn align(d: &FlightLogData, ap: &AutopilotLog) -> Option<Alignment> {
     if lo > hi + 1e-9 {
         return None;
     }
+    // The sent side is the same at every offset: on the grid once.
+    let a = resample(&sent, sf, GRID_S, ((sl - sf) / GRID_S) as usize);
     let search = |from: f64, to: f64, step: f64, stride: usize| -> f64 {
         let n = (((to - from) / step).ceil() as usize).max(1);
         (0..=n)
             .map(|k| (from + k as f64 * step).min(to))
-            .map(|o| (o, cost(&sent, &taken, o, stride)))
+            .map(|o| (o, cost(&a, sf, &taken, o, stride)))
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map_or(from, |(o, _)| o)
     };
     let coarse = search(lo, hi, 0.1, 10);
     let mid = search((coarse - 0.1).max(lo), (coarse + 0.1).min(hi), GRID_S, 2);
     let fine = search((mid - GRID_S).max(lo), (mid + GRID_S).min(hi), 0.001, 1);
-    let mse = cost(&sent, &taken, fine, 1);
+    let mse = cost(&a, sf, &taken, fine, 1);
     Some(Alignment {
         offset_s: fine,
         thrust_rms: mse.sqrt(),
