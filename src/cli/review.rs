@@ -36,9 +36,10 @@ pub struct ReviewArgs {
     /// Where the report goes (default: beside the log).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// The autopilot's own log of the same flight (PX4 ULog .ulg; `osprey sitl` writes the
-    /// emulated PX4's beside its log): aligned by the thrust and drawn beside the companion's.
-    #[arg(long, value_name = "FILE.ulg")]
+    /// The autopilot's own log of the same flight (PX4 ULog .ulg, ArduPilot DataFlash .bin;
+    /// `osprey sitl` writes the emulated autopilot's beside its log): aligned by the thrust
+    /// and drawn beside the companion's.
+    #[arg(long, value_name = "FILE.ulg|FILE.bin")]
     pub autopilot_log: Option<PathBuf>,
 }
 

@@ -531,7 +531,7 @@ fn wire(args: &SitlArgs, base: &Config, extra: &[Expectation]) -> anyhow::Result
         );
         if let Some(u) = &f.autopilot_log {
             eprintln!(
-                "autopilot log (the emulated PX4's ULog): {}; osprey review {} --autopilot-log {}",
+                "autopilot log (the emulated autopilot's own): {}; osprey review {} --autopilot-log {}",
                 u.display(),
                 f.report.log_path.display(),
                 u.display()

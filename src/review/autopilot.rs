@@ -1,5 +1,5 @@
 //! The autopilot's own log of the flight beside the companion's
-//! (`osprey review FLIGHT.mcap --autopilot-log FLIGHT.ulg`): what the autopilot received
+//! (`osprey review FLIGHT.mcap --autopilot-log FLIGHT.ulg|FLIGHT.bin`): what the autopilot received
 //! against what Osprey sent, what it tracked, what it drove the motors with, and what its
 //! estimator made of the mocap.
 //!
@@ -7,14 +7,19 @@
 //! PX4 log and the emulated PX4's (`osprey_sitl::fc::ulog`) read the same way: `vehicle_attitude_setpoint` (q_d, thrust_body), `vehicle_attitude` (q),
 //! `actuator_outputs` (output[], instance 0), `vehicle_visual_odometry` (position, the
 //! mocap as the autopilot received it) and `vehicle_local_position` (x, y, z: the EKF's
-//! estimate). ArduPilot's DataFlash (`.bin`) is refused by name (not read yet).
+//! estimate). ArduPilot's DataFlash (`.bin`) is read by [`super::dataflash`], message by
+//! name, so a real ArduCopter log and the emulated one (`osprey_sitl::fc::dataflash`) read
+//! the same way: `GUIA` (the guided attitude target as ModeGuided took it: Roll, Pitch, Yaw
+//! in degrees, Thrust), `ATT` (Roll, Pitch, Yaw), `RCOU` (C1…C14, PWM µs), `VISP` (PX, PY,
+//! PZ: the vision as received) and `XKF1` of core 0 (PN, PE, PD: EKF3's estimate). Euler
+//! angles are ArduPilot's z-y-x of body FRD → NED.
 //!
 //! **Aligning.** The two logs have different clocks (the autopilot's boot time, Osprey's
 //! flight clock) and nothing in either ties them together, so they are aligned by their
 //! data: the collective thrust Osprey sent (`/setpoint`, normalised) and the thrust the
 //! autopilot took (−`thrust_body[2]`) are resampled on a 10 ms grid and the offset with the
 //! smallest mean squared difference over the whole companion flight is taken (searched at
-//! 100 ms over every offset that keeps the flight inside the autopilot's log, then at 10 ms
+//! 100 ms over every offset that keeps 90 % of the flight inside the autopilot's log, then at 10 ms
 //! and 1 ms around the best). The offset includes the link's delay: it says when the
 //! autopilot acted on a setpoint. The residual (RMS thrust difference at the offset) is
 //! reported beside it: near zero when the autopilot took what was sent.
@@ -34,6 +39,8 @@ use crate::log::reader::FlightLogData;
 pub struct AutopilotLog {
     /// "PX4 ULog", …
     pub format: String,
+    /// Where each series came from in the file (the figures' legends).
+    pub sources: Sources,
     /// The attitude setpoint the controller took: time, body FRD → NED, thrust 0..1.
     pub setpoints: Vec<(f64, UnitQuaternion<f64>, f64)>,
     /// The attitude estimate: time, body FRD → NED.
@@ -46,6 +53,36 @@ pub struct AutopilotLog {
     pub local_position: Vec<(f64, Vector3<f64>)>,
 }
 
+/// The names, in the autopilot's log, of what the review plots.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sources {
+    pub setpoint: &'static str,
+    pub attitude: &'static str,
+    pub outputs: &'static str,
+    pub outputs_unit: &'static str,
+}
+
+impl Sources {
+    pub const PX4: Self = Self {
+        setpoint: "vehicle_attitude_setpoint",
+        attitude: "vehicle_attitude",
+        outputs: "actuator_outputs",
+        outputs_unit: "output",
+    };
+    pub const ARDUPILOT: Self = Self {
+        setpoint: "GUIA",
+        attitude: "ATT",
+        outputs: "RCOU",
+        outputs_unit: "PWM µs",
+    };
+}
+
+impl Default for Sources {
+    fn default() -> Self {
+        Self::PX4
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum AutopilotLogError {
     #[error("cannot read autopilot log {path}")]
@@ -56,14 +93,19 @@ pub enum AutopilotLogError {
     },
     #[error("autopilot log {path}: not a readable ULog: {why}")]
     Ulog { path: String, why: String },
+    #[error("autopilot log {path}: not a readable DataFlash log: {why}")]
+    DataFlash { path: String, why: String },
     #[error(
-        "autopilot log {path}: {what} is not read yet (PX4 ULog .ulg is); review the companion's log alone"
+        "autopilot log {path}: {what} is not read (PX4 ULog .ulg and ArduPilot DataFlash .bin are); review the companion's log alone"
     )]
     Unsupported { path: String, what: &'static str },
     #[error(
-        "autopilot log {path}: no attitude setpoint in it (vehicle_attitude_setpoint): nothing to align with"
+        "autopilot log {path}: no attitude setpoint in it ({source_name}): nothing to align with"
     )]
-    NoSetpoints { path: String },
+    NoSetpoints {
+        path: String,
+        source_name: &'static str,
+    },
 }
 
 /// Read an autopilot log, by its extension.
@@ -71,13 +113,10 @@ pub fn read(path: &Path) -> Result<AutopilotLog, AutopilotLogError> {
     let p = path.display().to_string();
     match path.extension().and_then(|e| e.to_str()) {
         Some("ulg") => read_ulog(path),
-        Some("bin") | Some("BIN") => Err(AutopilotLogError::Unsupported {
-            path: p,
-            what: "ArduPilot DataFlash (.bin)",
-        }),
+        Some("bin") | Some("BIN") => read_dataflash(path),
         _ => Err(AutopilotLogError::Unsupported {
             path: p,
-            what: "a file without the .ulg extension",
+            what: "a file without the .ulg or .bin extension",
         }),
     }
 }
@@ -146,7 +185,83 @@ fn read_ulog(path: &Path) -> Result<AutopilotLog, AutopilotLogError> {
         why: e.to_string(),
     })?;
     if log.setpoints.is_empty() {
-        return Err(AutopilotLogError::NoSetpoints { path: p });
+        return Err(AutopilotLogError::NoSetpoints {
+            path: p,
+            source_name: log.sources.setpoint,
+        });
+    }
+    Ok(log)
+}
+
+fn read_dataflash(path: &Path) -> Result<AutopilotLog, AutopilotLogError> {
+    let p = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| AutopilotLogError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    let mut log = AutopilotLog {
+        format: "ArduPilot DataFlash".into(),
+        sources: Sources::ARDUPILOT,
+        ..AutopilotLog::default()
+    };
+    // ArduPilot's Euler angles: z-y-x, degrees, body FRD → NED.
+    let q = |r: f64, p: f64, y: f64| {
+        [r, p, y].iter().all(|a| a.is_finite()).then(|| {
+            UnitQuaternion::from_euler_angles(r.to_radians(), p.to_radians(), y.to_radians())
+        })
+    };
+    let wanted = ["GUIA", "ATT", "RCOU", "VISP", "XKF1"];
+    let stats = super::dataflash::read(&bytes, &wanted, |m| {
+        let Some(t) = m.num("TimeUS").map(|us| us * 1e-6) else {
+            return;
+        };
+        let rpy = |r: &str, p: &str, y: &str| q(m.num(r)?, m.num(p)?, m.num(y)?);
+        let ned = |x: &str, y: &str, z: &str| Some(Vector3::new(m.num(x)?, m.num(y)?, m.num(z)?));
+        match m.name {
+            "GUIA" => {
+                if let (Some(q), Some(th)) = (rpy("Roll", "Pitch", "Yaw"), m.num("Thrust")) {
+                    log.setpoints.push((t, q, th));
+                }
+            }
+            "ATT" => {
+                if let Some(q) = rpy("Roll", "Pitch", "Yaw") {
+                    log.attitude.push((t, q));
+                }
+            }
+            "RCOU" => {
+                let c: Vec<f64> = (1..=14).map_while(|i| m.num(&format!("C{i}"))).collect();
+                // Unused channels log 0: the outputs end at the last driven one.
+                let n = c.iter().rposition(|v| *v > 0.0).map_or(0, |k| k + 1);
+                log.outputs.push((t, c[..n].to_vec()));
+            }
+            "VISP" => {
+                if let Some(v) = ned("PX", "PY", "PZ") {
+                    log.vision.push((t, v));
+                }
+            }
+            "XKF1" if m.num("C").unwrap_or(0.0) == 0.0 => {
+                if let Some(v) = ned("PN", "PE", "PD") {
+                    log.local_position.push((t, v));
+                }
+            }
+            _ => {}
+        }
+    })
+    .map_err(|e| AutopilotLogError::DataFlash {
+        path: p.clone(),
+        why: e.to_string(),
+    })?;
+    if stats.skipped_bytes > 0 || stats.bad_formats > 0 {
+        log.format = format!(
+            "ArduPilot DataFlash, {} unreadable bytes skipped, {} bad FMT",
+            stats.skipped_bytes, stats.bad_formats
+        );
+    }
+    if log.setpoints.is_empty() {
+        return Err(AutopilotLogError::NoSetpoints {
+            path: p,
+            source_name: log.sources.setpoint,
+        });
     }
     Ok(log)
 }
@@ -185,25 +300,44 @@ fn resample(pts: &[(f64, f64)], t0: f64, dt: f64, n: usize) -> Vec<f64> {
     out
 }
 
+/// The share of the companion's flight that must lie inside the autopilot's log at an
+/// offset tried: the two logs of one flight may start and end within a few milliseconds of
+/// each other (as the emulator's do), a real autopilot's log normally spans more.
+const MIN_OVERLAP: f64 = 0.9;
+
 /// Mean squared difference of the sent thrust `a` (already on the 10 ms grid from `t0`)
-/// against `taken` shifted by `offset` (companion = ap + offset), every `stride` samples.
+/// against `taken` shifted by `offset` (companion = ap + offset), every `stride` samples,
+/// over the samples inside the autopilot's log; infinite when under [`MIN_OVERLAP`] of them
+/// are.
 fn cost(a: &[f64], t0: f64, taken: &[(f64, f64)], offset: f64, stride: usize) -> f64 {
     let n = a.len();
+    let (Some(first), Some(last)) = (taken.first(), taken.last()) else {
+        return f64::INFINITY;
+    };
     let b = resample(taken, t0 - offset, GRID_S, n);
-    let (mut s, mut m) = (0.0, 0usize);
+    let (mut s, mut m, mut all) = (0.0, 0usize, 0usize);
     for k in (0..n).step_by(stride.max(1)) {
+        all += 1;
+        let t_ap = t0 + k as f64 * GRID_S - offset;
+        if t_ap < first.0 || t_ap > last.0 {
+            continue;
+        }
         let d = a[k] - b[k];
         if d.is_finite() {
             s += d * d;
             m += 1;
         }
     }
-    if m == 0 { f64::INFINITY } else { s / m as f64 }
+    if m == 0 || (m as f64) < MIN_OVERLAP * all as f64 {
+        f64::INFINITY
+    } else {
+        s / m as f64
+    }
 }
 
 /// Align the autopilot's log with the companion's by the thrust (see the module docs);
-/// `None` when either has no setpoints or the companion's flight does not fit in the
-/// autopilot's log at any offset.
+/// `None` when either has no setpoints or no offset puts [`MIN_OVERLAP`] of the companion's
+/// flight inside the autopilot's log.
 pub fn align(d: &FlightLogData, ap: &AutopilotLog) -> Option<Alignment> {
     let sent: Vec<(f64, f64)> = d
         .setpoint
@@ -214,8 +348,10 @@ pub fn align(d: &FlightLogData, ap: &AutopilotLog) -> Option<Alignment> {
     let taken: Vec<(f64, f64)> = ap.setpoints.iter().map(|(t, _, th)| (*t, *th)).collect();
     let (sf, sl) = (sent.first()?.0, sent.last()?.0);
     let (tf, tl) = (taken.first()?.0, taken.last()?.0);
-    // Offsets that keep the flight [sf, sl] inside the autopilot's [tf, tl].
-    let (lo, hi) = (sl - tl, sf - tf);
+    // Offsets that keep the flight [sf, sl] inside the autopilot's [tf, tl], widened by the
+    // share of the flight allowed outside it.
+    let slack = (1.0 - MIN_OVERLAP) * (sl - sf);
+    let (lo, hi) = (sl - tl - slack, sf - tf + slack);
     if lo > hi + 1e-9 {
         return None;
     }
@@ -276,7 +412,7 @@ pub(super) fn figures(d: &FlightLogData, ap: &AutopilotLog, al: &Alignment) -> V
             "0..1",
             vec![
                 Series::new("sent (/setpoint)", BLUE, sent),
-                Series::new("taken (vehicle_attitude_setpoint)", ORANGE, taken).dashed(),
+                Series::new(&format!("taken ({})", ap.sources.setpoint), ORANGE, taken).dashed(),
             ],
             &[],
         )),
@@ -308,7 +444,11 @@ pub(super) fn figures(d: &FlightLogData, ap: &AutopilotLog, al: &Alignment) -> V
             vec![
                 Series::new("sent", BLUE, sp_sent),
                 Series::new("taken", ORANGE, sp_taken).dashed(),
-                Series::new("tracked (vehicle_attitude)", GREEN, tracked),
+                Series::new(
+                    &format!("tracked ({})", ap.sources.attitude),
+                    GREEN,
+                    tracked,
+                ),
             ],
             &[],
         )),
@@ -331,11 +471,11 @@ pub(super) fn figures(d: &FlightLogData, ap: &AutopilotLog, al: &Alignment) -> V
         .collect();
     figs.push(fig(
         "ap-outputs",
-        "motor outputs (actuator_outputs)",
+        &format!("motor outputs ({})", ap.sources.outputs),
         (!outs.is_empty())
-            .then(|| svg::line_chart(&chart("motor outputs", "output", outs, &[])))
+            .then(|| svg::line_chart(&chart("motor outputs", ap.sources.outputs_unit, outs, &[])))
             .flatten(),
-        "no actuator_outputs in the autopilot's log",
+        "no motor outputs in the autopilot's log",
     ));
     // The autopilot's view of the position against the mocap (world z up).
     let mocap: Vec<(f64, f64)> = d
@@ -520,10 +660,35 @@ mod tests {
     }
 
     #[test]
-    fn dataflash_and_unknown_files_are_refused_by_name() {
-        let e = read(Path::new("flight.bin")).unwrap_err().to_string();
-        assert!(e.contains("ArduPilot DataFlash"), "{e}");
+    fn unknown_files_are_refused_by_name() {
         let e = read(Path::new("flight.csv")).unwrap_err().to_string();
-        assert!(e.contains(".ulg"), "{e}");
+        assert!(e.contains(".ulg") && e.contains(".bin"), "{e}");
+        let e = read(Path::new("/nonexistent/flight.bin"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("cannot read"), "{e}");
+    }
+
+    #[test]
+    fn a_dataflash_log_without_a_guided_target_says_what_is_missing() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("f.bin");
+        // One FMT (its own) and nothing else.
+        let mut v = vec![0xA3, 0x95, 128, 128, 89];
+        for (s, n) in [
+            ("FMT", 4),
+            ("BBnNZ", 16),
+            ("Type,Length,Name,Format,Columns", 64),
+        ] {
+            let mut b = s.as_bytes().to_vec();
+            b.resize(n, 0);
+            v.extend(b);
+        }
+        std::fs::write(&p, &v).unwrap();
+        let e = read(&p).unwrap_err().to_string();
+        assert!(e.contains("GUIA"), "{e}");
+        std::fs::write(&p, b"not a log").unwrap();
+        let e = read(&p).unwrap_err().to_string();
+        assert!(e.contains("not a readable DataFlash"), "{e}");
     }
 }

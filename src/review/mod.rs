@@ -26,6 +26,7 @@
 pub mod autopilot;
 pub mod browser;
 pub mod compare;
+pub mod dataflash;
 pub mod svg;
 pub mod ulog;
 

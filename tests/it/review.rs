@@ -768,9 +768,9 @@ fn given_the_emulated_px4s_ulog_then_the_review_aligns_it_and_draws_the_autopilo
         assert!(dom.contains(&format!("plots drawn: {plots} of {plots}")));
     }
 
-    // ArduPilot's DataFlash is refused by name, and the review goes on without it.
+    // A file that is no DataFlash log is refused by name, and the review goes on without it.
     let bin = out.join("flight.bin");
-    std::fs::write(&bin, b"not read").unwrap();
+    std::fs::write(&bin, b"not a log").unwrap();
     let o = osprey(&[
         "review",
         log.to_str().unwrap(),
@@ -781,8 +781,142 @@ fn given_the_emulated_px4s_ulog_then_the_review_aligns_it_and_draws_the_autopilo
     ]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(
-        String::from_utf8_lossy(&o.stderr).contains("ArduPilot DataFlash (.bin) is not read yet"),
+        String::from_utf8_lossy(&o.stderr).contains("not a readable DataFlash log"),
         "{}",
         text(&o)
     );
+}
+
+/// pymavlink's DFReader over `bin`: per message type, the count and the sum of one field.
+const DFREADER: &str = r#"
+import sys, json
+from pymavlink import DFReader
+r = DFReader.DFReader_binary(sys.argv[1])
+field = {"GUIA": "Thrust", "ATT": "Pitch", "RCOU": "C1", "VISP": "PZ"}
+out = {k: [0, 0.0] for k in field}
+while True:
+    m = r.recv_msg()
+    if m is None:
+        break
+    t = m.get_type()
+    if t in field:
+        out[t][0] += 1
+        out[t][1] += float(getattr(m, field[t]))
+print(json.dumps(out))
+"#;
+
+#[test]
+fn given_the_emulated_ardupilots_dataflash_log_then_pymavlink_agrees_and_the_review_aligns_it() {
+    let d = dir("flight-ardupilot");
+    let o = osprey(&[
+        "sitl",
+        "--autopilot",
+        "ardupilot",
+        "--json",
+        "--log-dir",
+        d.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let card: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let log = std::fs::read_dir(&d)
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .expect("a flight log");
+    let bin = log.with_extension("bin");
+    assert!(bin.exists(), "no DataFlash log beside {}", log.display());
+    let ours = review::autopilot::read(&bin).unwrap();
+    assert_eq!(ours.format, "ArduPilot DataFlash", "nothing skipped");
+    let sent = card["setpoints_tx"].as_u64().unwrap();
+    let taken = ours.setpoints.len() as u64;
+    assert!(
+        taken <= sent && sent - taken <= 5,
+        "{taken} taken of {sent} sent"
+    );
+    match Command::new("python3")
+        .args(["-c", DFREADER])
+        .arg(&bin)
+        .output()
+    {
+        Ok(o) if o.status.success() => {
+            let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+            // Osprey's reader and the reference parser agree message by message: the same
+            // counts, and the same sums of one field of each (pitch back from the quaternion
+            // the review builds, so the Euler convention is checked too).
+            let sum = |xs: &mut dyn Iterator<Item = f64>| xs.sum::<f64>();
+            let rows: [(&str, usize, f64); 4] = [
+                (
+                    "GUIA",
+                    ours.setpoints.len(),
+                    sum(&mut ours.setpoints.iter().map(|(_, _, th)| *th)),
+                ),
+                (
+                    "ATT",
+                    ours.attitude.len(),
+                    sum(&mut ours
+                        .attitude
+                        .iter()
+                        .map(|(_, q)| q.euler_angles().1.to_degrees())),
+                ),
+                (
+                    "RCOU",
+                    ours.outputs.len(),
+                    sum(&mut ours.outputs.iter().map(|(_, c)| c[0])),
+                ),
+                (
+                    "VISP",
+                    ours.vision.len(),
+                    sum(&mut ours.vision.iter().map(|(_, p)| p.z)),
+                ),
+            ];
+            for (ty, n, s) in rows {
+                assert!(n > 1000, "{ty}: {n}");
+                assert_eq!(v[ty][0].as_u64(), Some(n as u64), "{ty} count");
+                let theirs = v[ty][1].as_f64().unwrap();
+                assert!(
+                    (s - theirs).abs() <= 1e-6 * theirs.abs().max(1.0),
+                    "{ty}: ours {s}, pymavlink {theirs}"
+                );
+            }
+        }
+        _ => {
+            assert!(
+                std::env::var("CI").is_err(),
+                "python3 with pymavlink is required in CI (.ci/run installs it)"
+            );
+            eprintln!(
+                "SKIPPED (pymavlink part): python3 with `pymavlink` not found (pip install pymavlink)"
+            );
+        }
+    }
+    let out = dir("autopilot-log-ardupilot");
+    let o = osprey(&[
+        "review",
+        log.to_str().unwrap(),
+        "--autopilot-log",
+        bin.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("autopilot log: ArduPilot DataFlash"))
+        .unwrap_or_else(|| panic!("{stdout}"));
+    let rms: f64 = line.rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(rms < 1e-3, "the autopilot took what was sent: {line}");
+    let html = std::fs::read_to_string(out.join(format!(
+        "{}.html",
+        log.file_stem().unwrap().to_string_lossy()
+    )))
+    .unwrap();
+    for id in ["ap-thrust", "ap-pitch", "ap-outputs", "ap-height"] {
+        assert!(
+            html.contains(&format!("<figure class=\"plot\" id=\"fig-{id}\"")),
+            "{id} not drawn"
+        );
+    }
+    assert!(html.contains("PWM µs"), "RCOU drawn in its unit");
 }

@@ -32,9 +32,10 @@
 //! Deliberate difference from the real firmware, for testability: a heartbeat goes out at
 //! once on every mode or arming change.
 //!
-//! As PX4 it also writes the firmware's own flight log when asked (`FcConfig::ulog_path`,
-//! [`ulog`]): the attitude setpoint it took, its attitude, the rotor outputs, the vision it
-//! received and its status, in PX4's ULog format and names.
+//! It also writes the firmware's own flight log when asked (`FcConfig::log_path`,
+//! [`own_log`]): the attitude setpoint it took, its attitude, the rotor outputs, the vision
+//! it received and its status, in the firmware's format and names (PX4 ULog, [`ulog`];
+//! ArduPilot DataFlash, [`dataflash`]).
 //!
 //! The vehicle is behind [`vehicle::Vehicle`]: [`plant_vehicle::PlantVehicle`] flies the
 //! coupled plant through the emulated autopilot's inner loop (what SITL uses);
@@ -53,6 +54,8 @@
 //!   the simulation stands still; [`FlightController::wait_for_setpoint`] lets the owner
 //!   block until the companion's next SET_ATTITUDE_TARGET.
 
+pub mod dataflash;
+mod own_log;
 pub mod params;
 pub mod plant_vehicle;
 pub mod px4_failsafe;
@@ -166,8 +169,9 @@ pub struct FcConfig {
     /// ([`FlightController::received`], [`FlightController::interpreted`]). Off for long runs
     /// (a soak), where the record would be the one thing that grows.
     pub record: bool,
-    /// PX4: write the firmware's own flight log (ULog, `fc::ulog`) here.
-    pub ulog_path: Option<std::path::PathBuf>,
+    /// Write the firmware's own flight log here: PX4 ULog (`fc::ulog`), ArduPilot DataFlash
+    /// (`fc::dataflash`).
+    pub log_path: Option<std::path::PathBuf>,
 }
 
 impl FcConfig {
@@ -186,7 +190,7 @@ impl FcConfig {
             companion: Some((1, 191)),
             setpoint_latency_s: 0.0,
             record: true,
-            ulog_path: None,
+            log_path: None,
         }
     }
 
@@ -657,11 +661,8 @@ struct Emulator {
     /// ArduPilot: GUID_TIMEOUT passed in GUIDED_NOGPS without a new target: level at the
     /// current heading, hold the altitude (climb rate 0), until the next target.
     guided_timed_out: bool,
-    /// PX4's own log (`FcConfig::ulog_path`), the next time its 100 Hz topics are due, and
-    /// the last (nav_state, arming_state) written.
-    ulog: Option<ulog::UlogWriter>,
-    ulog_next_s: f64,
-    ulog_status: Option<(u8, u8)>,
+    /// The firmware's own flight log (`FcConfig::log_path`).
+    own_log: Option<own_log::OwnLog>,
 }
 
 impl Emulator {
@@ -675,27 +676,10 @@ impl Emulator {
         let signing = cfg.signing.as_ref().map(|s| {
             SigningData::from_config(SigningConfig::new(s.key, 0, s.sign_outgoing, !s.require))
         });
-        // A log that cannot be created is no flight of the emulator's to stop: it is left
-        // out, and said so.
-        let ulog = match (&cfg.ulog_path, cfg.personality) {
-            (Some(p), Personality::Px4) => {
-                match ulog::UlogWriter::create(
-                    p,
-                    0,
-                    &[("sys_name", "PX4"), ("ver_sw", "osprey-sitl")],
-                ) {
-                    Ok(w) => Some(w),
-                    Err(e) => {
-                        eprintln!(
-                            "warning: emulated PX4: cannot write its ULog {}: {e}",
-                            p.display()
-                        );
-                        None
-                    }
-                }
-            }
-            _ => None,
-        };
+        let own_log = cfg
+            .log_path
+            .as_deref()
+            .and_then(|p| own_log::OwnLog::create(cfg.personality, p));
         Self {
             cfg,
             sock,
@@ -725,48 +709,35 @@ impl Emulator {
             flown_since_arm: false,
             offboard_fallback: None,
             guided_timed_out: false,
-            ulog,
-            ulog_next_s: 0.0,
-            ulog_status: None,
+            own_log,
         }
     }
 
-    /// PX4's log at `now`: attitude and outputs at 100 Hz, the status on change.
-    fn ulog_tick(&mut self, now: f64) {
-        let Some(w) = self.ulog.as_mut() else { return };
-        let t_us = (now.max(0.0) * 1e6) as u64;
-        let mut ok = true;
-        if now >= self.ulog_next_s {
-            self.ulog_next_s = now + 0.01;
-            let q = self.vehicle.attitude_ned_frd();
-            let qd = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
-            ok &= w
-                .data(
-                    "vehicle_attitude",
-                    ulog::Payload::default().u64(t_us).f32s(&qd),
-                )
-                .is_ok();
-            if let Some(speeds) = self.vehicle.rotor_speeds_rad_s() {
-                let mut out = [0f32; 16];
-                for (o, s) in out.iter_mut().zip(&speeds) {
-                    *o = *s as f32;
-                }
-                let n = u32::try_from(speeds.len().min(16)).unwrap_or(16);
-                ok &= w
-                    .data(
-                        "actuator_outputs",
-                        ulog::Payload::default().u64(t_us).u32(n).f32s(&out),
-                    )
-                    .is_ok();
-            }
+    /// Write to the firmware's own log; a write that fails stops the log (said once).
+    fn own_log(&mut self, f: impl FnOnce(&mut own_log::OwnLog) -> std::io::Result<()>) {
+        if let Some(l) = self.own_log.as_mut()
+            && let Err(e) = f(l)
+        {
+            eprintln!(
+                "warning: emulated {:?}: its flight log stopped: {e}",
+                self.cfg.personality
+            );
+            self.own_log = None;
+        }
+    }
+
+    /// The firmware's log at `now`: attitude and outputs at 100 Hz, the status on change.
+    fn own_log_tick(&mut self, now: f64) {
+        if self.own_log.is_none() {
+            return;
         }
         let (mode, armed) = {
             let o = lock(&self.shared.obs);
             (o.mode, o.armed)
         };
         // nav_state as PX4 numbers it (vehicle_status.msg): OFFBOARD 14, AUTO_LAND 18,
-        // AUTO_LOITER 4, POSCTL 2, ALTCTL 1, MANUAL 0; arming_state 1 standby, 2 armed.
-        let nav = match mode {
+        // AUTO_LOITER 4, POSCTL 2, ALTCTL 1, MANUAL 0.
+        let px4_nav_state = match mode {
             m if m == PX4_OFFBOARD => 14,
             m if m == self.land_mode() => 18,
             m if (m >> 16) & 0xff == 4 && (m >> 24) == 3 => 4,
@@ -774,36 +745,22 @@ impl Emulator {
             m if (m >> 16) & 0xff == 2 => 1,
             _ => 0,
         };
-        let status = (nav, if armed { 2 } else { 1 });
-        if self.ulog_status != Some(status) {
-            self.ulog_status = Some(status);
-            if let Some(w) = self.ulog.as_mut() {
-                ok &= w
-                    .data(
-                        "vehicle_status",
-                        ulog::Payload::default().u64(t_us).u8(status.0).u8(status.1),
-                    )
-                    .is_ok();
-            }
-        }
-        if !ok {
-            eprintln!("warning: emulated PX4: its ULog stopped (write failed)");
-            self.ulog = None;
-        }
-    }
-
-    /// The setpoint the controller takes now, in PX4's `vehicle_attitude_setpoint`.
-    fn ulog_setpoint(&mut self, now: f64, d: &SET_ATTITUDE_TARGET_DATA) {
-        if let Some(w) = self.ulog.as_mut() {
-            let t_us = (now.max(0.0) * 1e6) as u64;
-            let p = ulog::Payload::default()
-                .u64(t_us)
-                .f32s(&d.q)
-                .f32s(&[0.0, 0.0, -d.thrust]);
-            if w.data("vehicle_attitude_setpoint", p).is_err() {
-                self.ulog = None;
-            }
-        }
+        let status = own_log::Status {
+            custom_mode: mode,
+            px4_nav_state,
+            armed,
+        };
+        let vehicle = &self.vehicle;
+        let sample = || own_log::VehicleSample {
+            q_ned_frd: vehicle.attitude_ned_frd(),
+            rotor_rad_s: vehicle.rotor_speeds_rad_s(),
+            rotor_max_rad_s: vehicle.rotor_speed_max_rad_s(),
+        };
+        let r = match self.own_log.as_mut() {
+            Some(l) => l.tick(now, status, sample),
+            None => Ok(()),
+        };
+        self.own_log(|_| r);
     }
 
     fn wall_s(&self) -> f64 {
@@ -1131,15 +1088,7 @@ impl Emulator {
             usec,
             pos_ned,
         });
-        if let Some(w) = self.ulog.as_mut() {
-            let p = ulog::Payload::default()
-                .u64((now.max(0.0) * 1e6) as u64)
-                .u64(usec)
-                .f32s(&[pos_ned.x as f32, pos_ned.y as f32, pos_ned.z as f32]);
-            if w.data("vehicle_visual_odometry", p).is_err() {
-                self.ulog = None;
-            }
-        }
+        self.own_log(|l| l.vision(now, usec, &pos_ned));
     }
 
     /// The custom mode DO_SET_MODE's param2/param3 ask for.
@@ -1442,7 +1391,7 @@ impl Emulator {
             .is_some_and(|(due, _)| *due <= now + 1e-12)
         {
             if let Some((_, d)) = self.pending_targets.pop_front() {
-                self.ulog_setpoint(now, &d);
+                self.own_log(|l| l.setpoint(now, &d));
                 self.last_target = Some(d);
             }
         }
@@ -1487,7 +1436,7 @@ impl Emulator {
             let cmd = self.vehicle_command();
             self.vehicle.step(&cmd, dt);
         }
-        self.ulog_tick(now);
+        self.own_log_tick(now);
 
         // PX4's land detector / ArduPilot's land complete. ArduPilot disarms at once on the
         // ground in LAND (mode_land.cpp). PX4 disarms `COM_DISARM_LAND` (2 s; ≤ 0: never)

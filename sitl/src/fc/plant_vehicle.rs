@@ -407,6 +407,10 @@ impl Vehicle for PlantVehicle {
         Some(self.plant.state().motor_rad_s.to_vec())
     }
 
+    fn rotor_speed_max_rad_s(&self) -> Option<f64> {
+        Some(self.plant.params().rotors.speed_max_rad_s)
+    }
+
     fn step(&mut self, cmd: &VehicleCommand, dt_s: f64) {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return;

@@ -40,13 +40,18 @@ pub trait Vehicle: Send + std::any::Any {
     fn attitude_ned_frd(&self) -> UnitQuaternion<f64>;
     /// Body angular rate, FRD, rad/s.
     fn rates_frd_rad_s(&self) -> Vector3<f64>;
-    /// The land detector: on the ground and settled (the autopilot disarms in its landing
-    /// mode when this holds).
     /// Rotor speeds, rad/s, in the vehicle's rotor order (PX4's `actuator_outputs` in the
     /// emulator's ULog); `None` for a vehicle without rotors.
     fn rotor_speeds_rad_s(&self) -> Option<Vec<f64>> {
         None
     }
+    /// The rotors' top speed, rad/s (ArduPilot's `RCOU` PWM in the emulator's DataFlash log
+    /// is scaled by it); `None` for a vehicle without rotors.
+    fn rotor_speed_max_rad_s(&self) -> Option<f64> {
+        None
+    }
+    /// The land detector: on the ground and settled (the autopilot disarms in its landing
+    /// mode when this holds).
     fn landed(&self) -> bool {
         false
     }

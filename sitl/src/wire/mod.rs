@@ -130,11 +130,11 @@ impl Default for WireOptions {
     }
 }
 
-/// The emulated PX4's ULog while the flight runs: removed if the flight ends before it is
-/// moved beside the companion's log.
-struct UlogTemp(Option<PathBuf>);
+/// The emulated autopilot's own log while the flight runs: removed if the flight ends
+/// before it is moved beside the companion's log.
+struct AutopilotLogTemp(Option<PathBuf>);
 
-impl Drop for UlogTemp {
+impl Drop for AutopilotLogTemp {
     fn drop(&mut self) {
         if let Some(p) = self.0.take() {
             let _ = std::fs::remove_file(p);
@@ -163,8 +163,8 @@ pub struct TruthRow {
 #[derive(Debug)]
 pub struct WireFlight {
     pub card: Scorecard,
-    /// The emulated PX4's own flight log (ULog), beside the companion's (`None` for
-    /// ArduPilot and real firmware).
+    /// The emulated autopilot's own flight log beside the companion's (PX4 ULog `.ulg`,
+    /// ArduPilot DataFlash `.bin`; `None` for real firmware).
     pub autopilot_log: Option<PathBuf>,
     pub report: RunReport,
     pub truth: Vec<TruthRow>,
@@ -327,19 +327,22 @@ pub fn run(
     wc.faults = opts.faults.clone();
     wc.record_traffic = opts.keep_trace;
     wc.mocap_duplicates = opts.mocap_duplicates;
-    // The emulated PX4 writes its own ULog, as the firmware does: into the temporary
+    // The emulated autopilot writes its own log, as the firmware does: into the temporary
     // directory (the log directory is the companion's to create, or to refuse), moved beside
-    // the companion's log (same name, `.ulg`) once the flight is over, removed if it is not.
-    let mut ulog_tmp = UlogTemp(
-        (opts.firmware.is_none() && personality == Personality::Px4).then(|| {
-            std::env::temp_dir().join(format!(
-                "osprey-px4-{}-{}.ulg",
-                std::process::id(),
-                osprey::log::writer::unix_now_ns()
-            ))
-        }),
-    );
-    wc.ulog_path = ulog_tmp.0.clone();
+    // the companion's log (same name, `.ulg` or `.bin`) once the flight is over, removed if
+    // it is not.
+    let ap_ext = match personality {
+        Personality::Px4 => "ulg",
+        Personality::Ardupilot => "bin",
+    };
+    let mut ap_log_tmp = AutopilotLogTemp(opts.firmware.is_none().then(|| {
+        std::env::temp_dir().join(format!(
+            "osprey-autopilot-{}-{}.{ap_ext}",
+            std::process::id(),
+            osprey::log::writer::unix_now_ns()
+        ))
+    }));
+    wc.autopilot_log_path = ap_log_tmp.0.clone();
     let clock = SimClock::new();
     clock.set(Stamp::ZERO);
     // In real time the world moves the clock as each frame goes out; in lockstep the
@@ -555,8 +558,8 @@ pub fn run(
         .with_plant(|p| (p.hardest_touchdown(), p.touchdown_count()))
         .unwrap_or((None, 0));
     drop(world);
-    let autopilot_log = ulog_tmp.0.take().and_then(|tmp| {
-        let to = report.log_path.with_extension("ulg");
+    let autopilot_log = ap_log_tmp.0.take().and_then(|tmp| {
+        let to = report.log_path.with_extension(ap_ext);
         let moved = std::fs::rename(&tmp, &to)
             .or_else(|_| std::fs::copy(&tmp, &to).map(drop))
             .is_ok();

@@ -153,8 +153,9 @@ pub struct WorldConfig {
     pub faults: FaultSchedule,
     /// The autopilot keeps every message it received (see `FcConfig::record`).
     pub record_traffic: bool,
-    /// The emulated PX4 writes its own ULog here (`FcConfig::ulog_path`).
-    pub ulog_path: Option<std::path::PathBuf>,
+    /// The emulated autopilot writes its own flight log here (`FcConfig::log_path`: PX4
+    /// ULog, ArduPilot DataFlash).
+    pub autopilot_log_path: Option<std::path::PathBuf>,
     /// MAVLink 2 signing on the autopilot's side (the companion's key and policy).
     pub fc_signing: Option<crate::fc::FcSigning>,
     /// Deliver every NatNet datagram twice (what a multicast client of Motive sees, which
@@ -200,7 +201,7 @@ impl WorldConfig {
             pacing: Pacing::Lockstep,
             faults: FaultSchedule::default(),
             record_traffic: true,
-            ulog_path: None,
+            autopilot_log_path: None,
             fc_signing: None,
             mocap_duplicates: false,
             publish_clock: None,
@@ -450,7 +451,7 @@ impl SimWorld {
         let mut fcfg = FcConfig::new(cfg.personality, SocketAddr::from((Ipv4Addr::LOCALHOST, 0)));
         fcfg.setpoint_latency_s = sc.autopilot.setpoint_latency_s;
         fcfg.record = cfg.record_traffic;
-        fcfg.ulog_path = cfg.ulog_path.clone();
+        fcfg.log_path = cfg.autopilot_log_path.clone();
         fcfg.signing = cfg.fc_signing.clone();
         if cfg.personality == Personality::Ardupilot
             && !cfg.fc_params.iter().any(|(n, _)| n == "GUID_OPTIONS")
