@@ -209,7 +209,7 @@ pub fn read_bytes(bytes: &[u8], path: &Path) -> Result<FlightLogData, ReadError>
         ),
         None => (bytes, None),
     };
-    let reader = StreamRecords::new(bytes);
+    let reader = StreamRecords::new(bytes, bytes.len() as u64);
 
     let mut d = FlightLogData::default();
     let mut library = String::new();
@@ -326,8 +326,15 @@ pub(crate) struct StreamRecords<R> {
 }
 
 impl<R: std::io::Read> StreamRecords<R> {
-    pub(crate) fn new(src: R) -> Self {
-        let limit = usize::try_from(MAX_CHUNK_UNCOMPRESSED).unwrap_or(usize::MAX);
+    /// Records of `src`, a file of `file_bytes` bytes. No record is longer than
+    /// [`MAX_CHUNK_UNCOMPRESSED`], nor than the file itself with [`MIN_RECORD_LIMIT`] of room
+    /// for a compressed chunk's inner records: the mcap crate allocates (and zero-fills) a
+    /// record's declared length before it reads it, so a 17 KB file whose first record
+    /// claimed 200 MB took 76 ms in a release build and over 10 s in the fuzz build (the
+    /// `mcap_reader` fuzz target's timeout).
+    pub(crate) fn new(src: R, file_bytes: u64) -> Self {
+        let limit = MAX_CHUNK_UNCOMPRESSED.min(file_bytes.max(MIN_RECORD_LIMIT));
+        let limit = usize::try_from(limit).unwrap_or(usize::MAX);
         Self {
             src,
             reader: LinearReader::new_with_options(
@@ -371,6 +378,9 @@ impl<R: std::io::Read> Iterator for StreamRecords<R> {
         None
     }
 }
+
+/// The record length a file shorter than this may still hold (inside a compressed chunk).
+pub const MIN_RECORD_LIMIT: u64 = 1 << 20;
 
 /// The largest uncompressed chunk the reader accepts. Osprey's writer closes a chunk at
 /// about 4 MiB (`LogOptions::chunk_size_bytes`); a header claiming more than this is corrupt.
@@ -456,4 +466,22 @@ fn readable_prefix(bytes: &[u8]) -> u64 {
         }
     }
     at as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_record_longer_than_the_file_is_refused_before_it_is_read() {
+        // The fuzz target's timeout: the first record of a 17 KB file claims 80 MB. The
+        // reader must refuse the length, not allocate it and wait for bytes that never come.
+        let mut b = mcap::MAGIC.to_vec();
+        b.push(mcap::records::op::HEADER);
+        b.extend(83_886_129u64.to_le_bytes());
+        b.resize(17_591, 0);
+        let e = read_bytes(&b, Path::new("f.mcap")).unwrap_err().to_string();
+        assert!(e.contains("exceeds limit"), "{e}");
+        assert!(e.contains("8 of 17591 bytes readable"), "{e}");
+    }
 }

@@ -271,8 +271,8 @@ pub fn append(path: &Path, rec: &SitlRecord<'_>) -> Result<(), AppendError> {
     // a 30-minute wire SITL end at 190 MB of RSS (the soak's memory check).
     let open = || {
         File::open(path)
-            .map(std::io::BufReader::new)
-            .map(super::reader::StreamRecords::new)
+            .and_then(|f| Ok((f.metadata()?.len(), f)))
+            .map(|(len, f)| super::reader::StreamRecords::new(std::io::BufReader::new(f), len))
             .map_err(|source| AppendError::Read {
                 path: path.to_path_buf(),
                 source,
