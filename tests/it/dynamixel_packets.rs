@@ -122,7 +122,7 @@ fn the_header_pattern_in_parameters_is_stuffed() {
             0x00
         ]
     );
-    let crc = osprey_sitl::servo::protocol::crc16(0, &got[..15]);
+    let crc = osprey_sitl::servo::protocol::crc16(&got[..15]);
     assert_eq!(&got[15..], &crc.to_le_bytes());
 }
 

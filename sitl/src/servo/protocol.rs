@@ -48,22 +48,11 @@ pub mod status_error {
     pub const ALERT: u8 = 0x80;
 }
 
-/// CRC-16 of Protocol 2.0: polynomial 0x8005, not reflected, initial value `crc`
-/// (0 for a whole packet). Bitwise rather than the e-manual's 256-entry table: the packets
-/// are tens of bytes and this stays obviously correct.
-pub fn crc16(mut crc: u16, data: &[u8]) -> u16 {
-    for &byte in data {
-        crc ^= u16::from(byte) << 8;
-        for _ in 0..8 {
-            crc = if crc & 0x8000 != 0 {
-                (crc << 1) ^ 0x8005
-            } else {
-                crc << 1
-            };
-        }
-    }
-    crc
-}
+/// CRC-16 of Protocol 2.0 (CRC-16/BUYPASS: polynomial 0x8005, not reflected, initial 0):
+/// the library's, one implementation for both ends of the bus. Both sides' tests check it
+/// against the e-manual's example packets, and the flight code's instruction packets are
+/// framed by dynamixel2's own CRC, so an error in this one still shows.
+pub use osprey::io::dynamixel::status::crc16;
 
 /// Insert `FD` after every `FF FF FD` so the body can never look like a header.
 pub fn stuff(raw: &[u8]) -> Vec<u8> {
@@ -104,7 +93,7 @@ pub fn encode_packet(id: u8, instruction: u8, params: &[u8]) -> Vec<u8> {
     out.extend_from_slice(&(len as u16).to_le_bytes());
     out.push(instruction);
     out.extend_from_slice(&body);
-    let crc = crc16(0, &out);
+    let crc = crc16(&out);
     out.extend_from_slice(&crc.to_le_bytes());
     out
 }
@@ -174,7 +163,7 @@ impl Parser {
         let packet: Vec<u8> = self.buf.drain(..total).collect();
         let id = packet[4];
         let sent = u16::from_le_bytes([packet[total - 2], packet[total - 1]]);
-        let computed = crc16(0, &packet[..total - 2]);
+        let computed = crc16(&packet[..total - 2]);
         if sent != computed {
             return Some(Err(FrameError::Crc { id, sent, computed }));
         }
