@@ -16,6 +16,36 @@ fn osprey(args: &[&str]) -> Output {
         .expect("run osprey")
 }
 
+/// `osprey ARGS` at real-time priority (SCHED_FIFO 10) where the system permits it (root in
+/// CI), as `osprey fly --realtime-priority` runs its NatNet client: a bound on how long the
+/// client leaves a frame in the socket then measures the client, not the other tests that
+/// share the two cores (a CI run's listener, at normal priority beside a suite's flights,
+/// left 1 % of frames over 6 ms). Says whether the priority was taken.
+fn osprey_realtime(args: &[&str]) -> (Output, bool) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: sched_setscheduler is async-signal-safe; its failure leaves the child as it was.
+    let permitted = unsafe {
+        let mut rl = libc::rlimit {
+            rlim_cur: 0,
+            rlim_max: 0,
+        };
+        libc::geteuid() == 0
+            || (libc::getrlimit(libc::RLIMIT_RTPRIO, &mut rl) == 0 && rl.rlim_cur >= 10)
+    };
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_osprey"));
+    cmd.args(args);
+    if permitted {
+        unsafe {
+            cmd.pre_exec(|| {
+                let p = libc::sched_param { sched_priority: 10 };
+                libc::sched_setscheduler(0, libc::SCHED_FIFO, &p);
+                Ok(())
+            });
+        }
+    }
+    (cmd.output().expect("run osprey"), permitted)
+}
+
 fn lines(o: &Output) -> Vec<Value> {
     String::from_utf8_lossy(&o.stdout)
         .lines()
@@ -325,7 +355,7 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
     let host = osprey_sitl::host::monitor();
     let server = MotiveServer::bind(cfg.clone(), source).unwrap().spawn();
     let listen_start = std::time::Instant::now();
-    let o = osprey(&[
+    let (o, realtime) = osprey_realtime(&[
         "mocap",
         "listen",
         "--json",
@@ -430,9 +460,10 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
     let p99_us = osprey::scorecard::percentile(&delays, 99.0).unwrap_or(f64::INFINITY);
     println!(
         "queue delay p99 {p99_us:.0} µs over {} frames (the slowest {} after host pauses of \
-         {burst_s:.2} s left out)",
+         {burst_s:.2} s left out; listener at SCHED_FIFO: {})",
         delays.len(),
-        frames.len() - delays.len()
+        frames.len() - delays.len(),
+        if realtime { "yes" } else { "no, not permitted" }
     );
     assert!(
         p99_us < 2e6 / rate,

@@ -9,16 +9,36 @@ use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// A fresh directory every user can enter, outside the checkout: the child may run as
+/// `nobody`, who cannot reach a checkout under a 0700 home directory or a `mktemp -d`
+/// (a fresh clone's CI run failed there with PermissionDenied). Everything the child needs
+/// — the binary, its config, the mission, the log directory — is staged here.
 fn dir() -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli_realtime");
+    use std::os::unix::fs::PermissionsExt;
+    let d = std::env::temp_dir().join(format!("osprey-cli-realtime-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
+    std::fs::set_permissions(&d, std::fs::Permissions::from_mode(0o755)).unwrap();
     d
+}
+
+/// Removes the staged directory when the test ends, passed or failed.
+struct Staged(PathBuf);
+
+impl Drop for Staged {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 #[test]
 fn given_no_permission_when_asked_for_realtime_priority_then_it_says_why_and_flies_on() {
+    use std::os::unix::fs::PermissionsExt;
     let d = dir();
+    let _staged = Staged(d.clone());
+    let readable = |p: &Path, mode: u32| {
+        std::fs::set_permissions(p, std::fs::Permissions::from_mode(mode)).unwrap();
+    };
     let config = d.join("vehicle.toml");
     // A link nobody answers on (discard port; Osprey binds nothing fixed for it) and no servo bus.
     std::fs::write(
@@ -26,17 +46,25 @@ fn given_no_permission_when_asked_for_realtime_priority_then_it_says_why_and_fli
         "[autopilot]\nconnection = \"udpout:127.0.0.1:9\"\n[mocap]\nserver_addr = \"127.0.0.1\"\nlocal_addr = \"127.0.0.1\"\ntransport = \"unicast\"\n",
     )
     .unwrap();
-    let mission = Path::new(env!("CARGO_MANIFEST_DIR")).join("hw/missions/hover.toml");
+    readable(&config, 0o644);
+    let mission = d.join("hover.toml");
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("hw/missions/hover.toml"),
+        &mission,
+    )
+    .unwrap();
+    readable(&mission, 0o644);
+    let exe = d.join("osprey");
+    std::fs::copy(env!("CARGO_BIN_EXE_osprey"), &exe).unwrap();
+    readable(&exe, 0o755);
     // The child may run as `nobody`: it must be able to write its log (fly checks the log
     // directory before anything else and refuses one it cannot write).
     let flights = d.join("flights");
     std::fs::create_dir_all(&flights).unwrap();
-    std::fs::set_permissions(
-        &flights,
-        std::os::unix::fs::PermissionsExt::from_mode(0o777),
-    )
-    .unwrap();
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_osprey"));
+    std::fs::set_permissions(&flights, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let mut cmd = Command::new(&exe);
+    // The child's working directory must be one it can enter too.
+    cmd.current_dir(&d);
     cmd.args(["fly", "--config"])
         .arg(&config)
         .arg("--mission")
