@@ -173,13 +173,13 @@ fn listen_json_multicast() {
             group: Ipv4Addr::new(239, 255, 43, 1),
             interface: Ipv4Addr::LOCALHOST,
         },
-        47810,
+        27810,
     );
 }
 
 #[test]
 fn listen_json_unicast() {
-    listen_against_emulator(Transport::Unicast, 47820);
+    listen_against_emulator(Transport::Unicast, 27820);
 }
 
 #[test]
@@ -190,9 +190,9 @@ fn listen_without_a_server_fails_with_advice() {
         "--local",
         "127.0.0.1",
         "--command-port",
-        "47830",
+        "27830",
         "--data-port",
-        "47831",
+        "27831",
         "--frames",
         "1",
     ]);
@@ -273,8 +273,8 @@ fn decode_rejects_a_non_capture() {
 #[test]
 fn listen_human_output_names_bodies_and_rates() {
     let cfg = MotiveConfig {
-        command_port: 47840,
-        data_port: 47841,
+        command_port: 27840,
+        data_port: 27841,
         transport: Transport::Multicast {
             group: Ipv4Addr::new(239, 255, 43, 2),
             interface: Ipv4Addr::LOCALHOST,
@@ -294,9 +294,9 @@ fn listen_human_output_names_bodies_and_rates() {
         "--group",
         "239.255.43.2",
         "--command-port",
-        "47840",
+        "27840",
         "--data-port",
-        "47841",
+        "27841",
         "--frames",
         "60",
     ]);
@@ -338,8 +338,8 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
         .unwrap_or(10.0);
     let rate = 360.0;
     let cfg = MotiveConfig {
-        command_port: 47850,
-        data_port: 47851,
+        command_port: 27850,
+        data_port: 27851,
         rate_hz: rate,
         also_unicast: true,
         transport: Transport::Multicast {
@@ -364,9 +364,9 @@ fn listen_keeps_up_with_a_360_hz_stream_delivered_twice() {
         "--group",
         "239.255.43.3",
         "--command-port",
-        "47850",
+        "27850",
         "--data-port",
-        "47851",
+        "27851",
         "--seconds",
         &secs.to_string(),
     ]);

@@ -57,6 +57,9 @@ fn bodies() -> Vec<Body> {
     ]
 }
 
+/// Each test's fixed ports (`port`, `port + 1`) lie below Linux's ephemeral range (32768–60999):
+/// a socket another test binds to port 0 is never handed one of them (at 48230 one was, and
+/// the server's bind failed with AddrInUse in a CI run).
 fn server_cfg(port: u16, transport: Transport) -> MotiveConfig {
     MotiveConfig {
         command_port: port,
@@ -189,16 +192,16 @@ fn check_stream(transport: Transport, port: u16, version: NatNetVersion) {
 
 #[test]
 fn multicast_stream_in_every_layout() {
-    check_stream(multicast(101), 47010, NatNetVersion::V3_0);
-    check_stream(multicast(102), 47020, NatNetVersion::V4_0);
-    check_stream(multicast(103), 47030, NatNetVersion::V4_1);
-    check_stream(multicast(104), 47040, NatNetVersion::new(4, 3));
+    check_stream(multicast(101), 27010, NatNetVersion::V3_0);
+    check_stream(multicast(102), 27020, NatNetVersion::V4_0);
+    check_stream(multicast(103), 27030, NatNetVersion::V4_1);
+    check_stream(multicast(104), 27040, NatNetVersion::new(4, 3));
 }
 
 #[test]
 fn unicast_stream_with_keepalive() {
-    check_stream(Transport::Unicast, 47110, NatNetVersion::V3_1);
-    let scfg = server_cfg(47120, Transport::Unicast);
+    check_stream(Transport::Unicast, 27110, NatNetVersion::V3_1);
+    let scfg = server_cfg(27120, Transport::Unicast);
     let server = MotiveServer::bind(scfg.clone(), source).unwrap().spawn();
     let opts = ClientOptions {
         keepalive_period: Duration::from_millis(100),
@@ -213,7 +216,7 @@ fn unicast_stream_with_keepalive() {
 #[test]
 fn y_up_and_z_up_streams_give_the_same_world_poses() {
     let mut got = Vec::new();
-    for (up, port, group) in [(UpAxis::Y, 47210, 111), (UpAxis::Z, 47220, 112)] {
+    for (up, port, group) in [(UpAxis::Y, 27210, 111), (UpAxis::Z, 27220, 112)] {
         let scfg = MotiveConfig {
             up_axis: up,
             ..server_cfg(port, multicast(group))
@@ -261,7 +264,7 @@ fn occlusion_dropout_and_loss_are_reported() {
         dropouts: vec![(0.40, 0.45)],
         packet_loss: 0.05,
         seed: 7,
-        ..server_cfg(47310, multicast(121))
+        ..server_cfg(27310, multicast(121))
     };
     let server = MotiveServer::bind(scfg.clone(), source).unwrap().spawn();
     let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
@@ -308,7 +311,7 @@ fn occlusion_dropout_and_loss_are_reported() {
 
 #[test]
 fn frames_from_another_host_are_ignored_and_counted() {
-    let scfg = server_cfg(47410, multicast(131));
+    let scfg = server_cfg(27410, multicast(131));
     let group = Ipv4Addr::new(239, 255, 42, 131);
     let server = MotiveServer::bind(scfg.clone(), source).unwrap().spawn();
     let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
@@ -346,7 +349,7 @@ fn frames_from_another_host_are_ignored_and_counted() {
 fn given_unicast_when_another_host_sends_frames_to_the_client_then_they_are_ignored_and_counted() {
     // Unicast: Motive sends frames to the client's command socket, whose port a rogue on
     // the network can learn too. Only `server_addr` (127.0.0.1) is believed.
-    let scfg = server_cfg(47910, Transport::Unicast);
+    let scfg = server_cfg(27910, Transport::Unicast);
     let server = MotiveServer::bind(scfg.clone(), source).unwrap().spawn();
     let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
     let to = client.command_local_addr().unwrap();
@@ -376,7 +379,7 @@ fn given_unicast_when_another_host_sends_frames_to_the_client_then_they_are_igno
 
 #[test]
 fn garbage_on_the_data_port_is_counted_and_the_stream_goes_on() {
-    let scfg = server_cfg(47510, multicast(141));
+    let scfg = server_cfg(27510, multicast(141));
     let group = Ipv4Addr::new(239, 255, 42, 141);
     let server = MotiveServer::bind(scfg.clone(), source).unwrap().spawn();
     let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
@@ -415,8 +418,8 @@ fn blocked_command_channel_needs_a_stated_version() {
     // Nothing answers on the command port: without a version, a clear error…
     let ccfg = MocapConfig {
         local_addr: Ipv4Addr::LOCALHOST,
-        command_port: 47610,
-        data_port: 47611,
+        command_port: 27610,
+        data_port: 27611,
         multicast_group: Ipv4Addr::new(239, 255, 42, 151),
         ..MocapConfig::default()
     };
@@ -475,7 +478,7 @@ fn channel_source_feeds_the_latest_pose() {
             name: "osprey".into(),
             id: 1,
         }],
-        ..server_cfg(47710, multicast(161))
+        ..server_cfg(27710, multicast(161))
     };
     let server = MotiveServer::bind(scfg.clone(), ChannelSource::new(rx))
         .unwrap()
@@ -524,7 +527,7 @@ fn given_a_360_hz_stream_delivered_twice_then_every_frame_is_read_once_and_each_
     let scfg = MotiveConfig {
         rate_hz: 360.0,
         also_unicast: true,
-        ..server_cfg(48210, multicast(21))
+        ..server_cfg(28210, multicast(21))
     };
     let server = MotiveServer::bind(scfg.clone(), source).unwrap().spawn();
     let mut client = connect(&client_cfg(&scfg), ClientOptions::default()).unwrap();
@@ -575,7 +578,7 @@ fn given_a_360_hz_stream_delivered_twice_then_every_frame_is_read_once_and_each_
 fn given_a_second_of_queued_frames_when_drained_then_only_the_newest_is_handed_over() {
     let scfg = MotiveConfig {
         rate_hz: 240.0,
-        ..server_cfg(48220, Transport::Unicast)
+        ..server_cfg(28220, Transport::Unicast)
     };
     let (mut client, mut server) = connect_by_hand(&scfg);
     // 240 frames queue on the client's socket, unread.
@@ -619,7 +622,7 @@ fn given_a_stall_with_every_frame_queued_twice_then_each_second_copy_is_a_duplic
     let scfg = MotiveConfig {
         rate_hz: 240.0,
         also_unicast: true,
-        ..server_cfg(48230, multicast(23))
+        ..server_cfg(28230, multicast(23))
     };
     let (mut client, mut server) = connect_by_hand(&scfg);
     for _ in 0..600 {

@@ -170,10 +170,10 @@ fn run(up: UpAxis, port: u16, group: u8) {
 
 #[test]
 fn y_up_stream_of_the_plant_decodes_to_the_plants_world_pose() {
-    run(UpAxis::Y, 48110, 121);
+    run(UpAxis::Y, 28110, 121);
 }
 
 #[test]
 fn z_up_stream_of_the_plant_decodes_to_the_plants_world_pose() {
-    run(UpAxis::Z, 48120, 122);
+    run(UpAxis::Z, 28120, 122);
 }
