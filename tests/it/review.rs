@@ -682,6 +682,40 @@ fn given_two_logs_then_one_report_overlays_them_and_its_diff_table_equals_their_
     assert_eq!(count(&dom, "data-drawn=\"yes\""), plots);
 }
 
+/// `osprey review LOG --autopilot-log AP` into `out`: asserts the review says it aligned the
+/// autopilot's log (format `format`) with an RMS thrust difference under 1e-3 and drew the
+/// four autopilot figures; returns the report's path and HTML.
+fn review_with_autopilot_log(log: &Path, ap: &Path, out: &Path, format: &str) -> (PathBuf, String) {
+    let o = osprey(&[
+        "review",
+        log.to_str().unwrap(),
+        "--autopilot-log",
+        ap.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with(&format!("autopilot log: {format}")))
+        .unwrap_or_else(|| panic!("{stdout}"));
+    let rms: f64 = line.rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(rms < 1e-3, "the autopilot took what was sent: {line}");
+    let html_path = out.join(format!(
+        "{}.html",
+        log.file_stem().unwrap().to_string_lossy()
+    ));
+    let html = std::fs::read_to_string(&html_path).unwrap();
+    for id in ["ap-thrust", "ap-pitch", "ap-outputs", "ap-height"] {
+        assert!(
+            html.contains(&format!("<figure class=\"plot\" id=\"fig-{id}\"")),
+            "{id} not drawn"
+        );
+    }
+    (html_path, html)
+}
+
 #[test]
 fn given_the_emulated_px4s_ulog_then_the_review_aligns_it_and_draws_the_autopilots_side() {
     let (log, card) = flight();
@@ -734,33 +768,7 @@ fn given_the_emulated_px4s_ulog_then_the_review_aligns_it_and_draws_the_autopilo
         }
     }
     let out = dir("autopilot-log");
-    let o = osprey(&[
-        "review",
-        log.to_str().unwrap(),
-        "--autopilot-log",
-        ulg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    let line = stdout
-        .lines()
-        .find(|l| l.starts_with("autopilot log: PX4 ULog"))
-        .unwrap_or_else(|| panic!("{stdout}"));
-    let rms: f64 = line.rsplit(' ').next().unwrap().parse().unwrap();
-    assert!(rms < 1e-3, "the autopilot took what was sent: {line}");
-    let html_path = out.join(format!(
-        "{}.html",
-        log.file_stem().unwrap().to_string_lossy()
-    ));
-    let html = std::fs::read_to_string(&html_path).unwrap();
-    for id in ["ap-thrust", "ap-pitch", "ap-outputs", "ap-height"] {
-        assert!(
-            html.contains(&format!("<figure class=\"plot\" id=\"fig-{id}\"")),
-            "{id} not drawn"
-        );
-    }
+    let (html_path, html) = review_with_autopilot_log(log, &ulg, &out, "PX4 ULog");
     if let Some(c) = chromium() {
         let plots = count(&html, "<figure class=\"plot\"");
         let (dom, console) = load(&c, &html_path);
@@ -891,32 +899,6 @@ fn given_the_emulated_ardupilots_dataflash_log_then_pymavlink_agrees_and_the_rev
         }
     }
     let out = dir("autopilot-log-ardupilot");
-    let o = osprey(&[
-        "review",
-        log.to_str().unwrap(),
-        "--autopilot-log",
-        bin.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    let line = stdout
-        .lines()
-        .find(|l| l.starts_with("autopilot log: ArduPilot DataFlash"))
-        .unwrap_or_else(|| panic!("{stdout}"));
-    let rms: f64 = line.rsplit(' ').next().unwrap().parse().unwrap();
-    assert!(rms < 1e-3, "the autopilot took what was sent: {line}");
-    let html = std::fs::read_to_string(out.join(format!(
-        "{}.html",
-        log.file_stem().unwrap().to_string_lossy()
-    )))
-    .unwrap();
-    for id in ["ap-thrust", "ap-pitch", "ap-outputs", "ap-height"] {
-        assert!(
-            html.contains(&format!("<figure class=\"plot\" id=\"fig-{id}\"")),
-            "{id} not drawn"
-        );
-    }
+    let (_, html) = review_with_autopilot_log(&log, &bin, &out, "ArduPilot DataFlash");
     assert!(html.contains("PWM µs"), "RCOU drawn in its unit");
 }
