@@ -8,6 +8,7 @@ pub mod pacer;
 pub mod policy_goals;
 pub mod run;
 pub mod sched;
+pub mod supervisor;
 pub mod tick;
 pub mod timing;
 pub mod vision;

@@ -225,7 +225,7 @@ mod tests {
     use crate::log::record::BodyPose;
     use crate::runtime::guards::servo::ServoSample;
     use crate::runtime::guards::{EventKind, GuardId};
-    use crate::runtime::mission::{Mission, MissionContext, MissionFile};
+    use crate::runtime::mission::{Mission, MissionContext, MissionFile, Phase, Progress};
     use crate::runtime::tick::{
         ArmInput, AutopilotInput, Companion, FlightCommand, MissionInput, TickInputs,
     };
@@ -319,13 +319,6 @@ task = "reach"
                 pos_w_m: est.map(|e| e.state.pos_w_m),
                 att_w_flu: est.map(|e| e.state.att_w_flu),
                 target: Some(target),
-                engaged: true,
-                armed: true,
-                stop_requested: false,
-                guard_landing: false,
-                companion_descent: false,
-                pos_age_s: 0.0,
-                autopilot_silent: false,
                 arm: est.map(|e| ArmSense {
                     pitch_rad: crate::frames::EulerZxy::from_quaternion(&e.state.att_w_flu)
                         .pitch_rad,
@@ -334,7 +327,12 @@ task = "reach"
                     present_vel_rad_s: [0.0; 2],
                 }),
             };
-            let m = mission.step(now, &ctx);
+            // Armed in the companion's mode from the first estimate on.
+            let phase = match mission.progress(now, ctx.pos_w_m).unwrap() {
+                Progress::NotReady => Phase::Preflight,
+                _ => Phase::Flying,
+            };
+            let m = mission.step(now, phase, false, &ctx);
             let inputs = TickInputs {
                 mocap: Some(MocapSample {
                     stamp: now,
@@ -352,7 +350,7 @@ task = "reach"
                 mission: MissionInput {
                     reference: m.reference,
                     arm_goal_rad: m.arm_goal_rad,
-                    engaged: m.engaged,
+                    engaged: phase == Phase::Flying,
                     payload_held: m.payload_held,
                 },
                 policy: m.policy.as_ref().map(|p| p.outcome),

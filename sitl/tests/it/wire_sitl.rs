@@ -276,30 +276,22 @@ fn given_the_ardupilot_personality_when_the_companion_engages_then_it_sets_the_e
 /// Each firmware's landing, flown in its SITL on this plant (the paper lemniscate,
 /// 2026-12-22; sitl/firmware/README.md "land detection"). PX4's AUTO.LAND touched down at
 /// 0.73 m/s; its land detector said landed 1.4 s later and, left alone, PX4 disarmed
-/// `COM_DISARM_LAND` 2 s after that (3.62 s after the touchdown); it refused the
-/// companion's disarm until landed (TEMPORARILY_REJECTED) and took the companion's second
-/// ask (2.62 s after the touchdown, the first ask came late there). ArduPilot's LAND touched
-/// down at 0.54 m/s and disarmed by itself 2.33 s later, refusing the companion's ask
-/// (FAILED). Before, both personalities of the emulator touched at 0.52 m/s and took the
-/// companion's first ask 0.5 s after the touchdown.
+/// `COM_DISARM_LAND` 2 s after that (3.62 s after the touchdown); it refused a disarm until
+/// landed (TEMPORARILY_REJECTED). ArduPilot's LAND touched down at 0.54 m/s and disarmed by
+/// itself 2.33 s later, refusing a disarm before (FAILED). The supervisor leaves both to
+/// disarm themselves (`AUTOPILOT_LAND_WAIT_S`): no disarm of the companion's is refused, and
+/// the flight ends on the firmware's own auto-disarm.
 #[test]
 fn given_each_personality_when_it_lands_then_speed_and_disarm_delay_are_its_firmwares() {
     let s = scenario();
-    // (personality, log tag, firmware touchdown m/s, disarm window after the touchdown s,
-    // the refusal the companion's first ask must get). PX4: after its detector's 1.4 s,
-    // before its own auto-disarm at 3.4 s (the companion's retry lands in between); ArduPilot:
-    // its own 2.33 s, ± one companion tick and the lockstep's rounding.
+    // (personality, log tag, firmware touchdown m/s, disarm window after the touchdown s).
+    // PX4: its detector's 1.4 s + COM_DISARM_LAND 2 s (3.62 s measured); ArduPilot: its own
+    // 2.33 s; each ± one companion tick and the lockstep's rounding.
     let cases = [
-        (
-            Personality::Px4,
-            "land-px4",
-            0.727,
-            (1.4, 3.4),
-            Some("TEMPORARILY_REJECTED"),
-        ),
-        (Personality::Ardupilot, "land-ap", 0.54, (2.03, 2.63), None),
+        (Personality::Px4, "land-px4", 0.727, (3.2, 3.9)),
+        (Personality::Ardupilot, "land-ap", 0.54, (2.03, 2.63)),
     ];
-    for (p, tag, speed_ref, (after, before), refusal) in cases {
+    for (p, tag, speed_ref, (after, before)) in cases {
         let dir = log_dir(tag);
         let f = wire::run(
             &s,
@@ -327,16 +319,17 @@ fn given_each_personality_when_it_lands_then_speed_and_disarm_delay_are_its_firm
             (after..=before).contains(&delay),
             "{p:?}: disarmed {delay:.2} s after the touchdown, outside {after}–{before} s"
         );
-        if let Some(refusal) = refusal {
-            let log = osprey::log::reader::read_file(&f.report.log_path).unwrap();
-            assert!(
-                log.events
-                    .iter()
-                    .any(|e| e.msg.message.contains("refused disarming")
-                        && e.msg.message.contains(refusal)),
-                "{p:?}: the companion's early disarm was not refused with {refusal}"
-            );
-        }
+        let log = osprey::log::reader::read_file(&f.report.log_path).unwrap();
+        let refused: Vec<&str> = log
+            .events
+            .iter()
+            .map(|e| e.msg.message.as_ref())
+            .filter(|m: &&str| m.contains("refused disarming") || m.starts_with("Disarm"))
+            .collect();
+        assert!(
+            refused.is_empty(),
+            "{p:?}: the companion asked for a disarm the firmware refuses: {refused:?}"
+        );
         assert!(!f.card.crashed);
         let _ = std::fs::remove_dir_all(&dir);
     }
