@@ -1,5 +1,7 @@
-//! The companion runtime: the guards ([`guards`], pure failsafe state machines) and the pure
-//! control tick ([`tick`]) that `fly`, the wire-mode SITL and the fast SITL all call.
+//! The companion runtime: the supervisor ([`supervisor`], the flight's phases and how it
+//! ends), the mission ([`mission`], what is flown), the guards ([`guards`], pure failsafe
+//! state machines) and the pure control tick ([`tick`]) that `fly`, the wire-mode SITL and
+//! the fast SITL all call; the shell ([`run`]) is the I/O around them.
 
 pub mod check;
 pub mod guards;

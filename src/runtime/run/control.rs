@@ -97,32 +97,8 @@ pub(super) fn control_loop(sh: &mut Shell) -> Result<(), RunError> {
 
         // Whether the flight goes on, and how.
         let est = sh.companion.estimate_at(now);
-        let progress = match sh.mission.progress(now, est.map(|e| e.state.pos_w_m)) {
-            Ok(p) => p,
-            Err(e) => {
-                event(sh.log, Level::Error, "mission", e.to_string(), now);
-                Progress::Invalid
-            }
-        };
-        let tick_report = TickReport {
-            autopilot: view,
-            pos_w_m: est.map(|e| e.state.pos_w_m),
-            pos_age_s: est.map_or(f64::INFINITY, |e| e.age_s),
-            stop_requested: sh.opts.stop.load(Ordering::Acquire),
-            guard_landing: sh.companion.landing(),
-            pilot_took_over: sh.companion.pilot_override(),
-            mission: progress,
-        };
-        let orders = sh.supervisor.handle(now, &Input::Tick(tick_report));
-        carry_out(sh, orders, now);
-        if sh.supervisor.ending().is_some() {
+        if !supervise(sh, now, view, est.as_ref()) {
             break;
-        }
-        if sh.supervisor.landing() {
-            sh.companion.request_land();
-        }
-        if sh.supervisor.companion_descent() {
-            sh.companion.land_refused();
         }
 
         // What to fly, and what to send.
@@ -217,6 +193,44 @@ pub(super) fn control_loop(sh: &mut Shell) -> Result<(), RunError> {
     sh.report.stop = sh.supervisor.stop_outcome().cloned();
     sh.report.land_commanded = sh.supervisor.land_commanded();
     Ok(())
+}
+
+/// The supervisor's tick: what the autopilot, the estimate, the operator, the guards and the
+/// mission report, in; its orders carried out. `false` once the run is over.
+fn supervise(
+    sh: &mut Shell,
+    now: Stamp,
+    autopilot: AutopilotView,
+    est: Option<&crate::estimate::Estimate>,
+) -> bool {
+    let progress = match sh.mission.progress(now, est.map(|e| e.state.pos_w_m)) {
+        Ok(p) => p,
+        Err(e) => {
+            event(sh.log, Level::Error, "mission", e.to_string(), now);
+            Progress::Invalid
+        }
+    };
+    let report = TickReport {
+        autopilot,
+        pos_w_m: est.map(|e| e.state.pos_w_m),
+        pos_age_s: est.map_or(f64::INFINITY, |e| e.age_s),
+        stop_requested: sh.opts.stop.load(Ordering::Acquire),
+        guard_landing: sh.companion.landing(),
+        pilot_took_over: sh.companion.pilot_override(),
+        mission: progress,
+    };
+    let orders = sh.supervisor.handle(now, &Input::Tick(report));
+    carry_out(sh, orders, now);
+    if sh.supervisor.ending().is_some() {
+        return false;
+    }
+    if sh.supervisor.landing() {
+        sh.companion.request_land();
+    }
+    if sh.supervisor.companion_descent() {
+        sh.companion.land_refused();
+    }
+    true
 }
 
 fn event(log: &LogSender, level: Level, source: &'static str, message: String, now: Stamp) {

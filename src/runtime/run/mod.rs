@@ -3,12 +3,15 @@
 //! the addresses in the config changed.
 //!
 //! ```text
-//!  NatNet sockets ─▶ control thread: drain → newest frame → pacer → mission.step → Companion::tick ──▶ Link (SET_ATTITUDE_TARGET,
-//!  (both, drained    (watchdog: a tick after two control   │        │                                vision pose; its own rx/
-//!   every tick)       periods without a frame to tick on)  │        └─▶ log sender ──▶ writer thread (MCAP)
-//!                                                          ├─▶ arm thread (Dynamixel, blocking, 100 Hz)
-//!                                                          └─▶ command thread (engage, arm, LAND, disarm:
-//!                                                              exchanges that wait for ACKs)
+//!  NatNet sockets ─▶ control thread (control.rs): drain → newest frame → pacer (mocap.rs)
+//!  (both, drained      → supervisor (whether, and how the flight ends) → mission.step (what)
+//!   every tick)        → Companion::tick (the law and the guards) ──▶ Link (SET_ATTITUDE_TARGET,
+//!                      (watchdog: a tick after two control periods     vision pose; its own rx/
+//!                       without a frame to tick on)                     heartbeat threads)
+//!                        ├─▶ log sender ──▶ writer thread (MCAP)
+//!                        ├─▶ arm thread (threads.rs: Dynamixel, blocking, one cycle a tick)
+//!                        └─▶ command thread (threads.rs: the supervisor's engage+arm, LAND,
+//!                            disarm — exchanges that wait for ACKs; answers go back to it)
 //! ```
 //!
 //! **Threads, not tokio tasks.** The I/O layers landed as blocking sockets/ports with their
@@ -20,11 +23,7 @@
 //! its own thread and talks to the control thread through channels and a mutex that is held
 //! for a copy.
 //!
-//! **Never on old data.** Each pass reads every queued datagram and keeps only the newest
-//! frame (`NatNetClient::poll_newest`); the [`TickPacer`] ticks on it at
-//! `runtime.control_rate_hz` whatever the stream's rate (frames between feed the estimator);
-//! the queue left by the start-up is flushed before the first tick. Ages are measured from
-//! camera mid-exposure (derived from the kernel's arrival stamp), never from the read.
+//! **Never on old data**: see `mocap.rs`.
 //!
 //! Timing, per tick, on `/timing` and in the [`RunReport`]: compute time (read → outputs
 //! ready), latency (NatNet datagram read → SET_ATTITUDE_TARGET written), mocap age
