@@ -164,19 +164,25 @@ fn version_carries_the_git_revision_and_usage_errors_exit_2() {
 }
 
 #[test]
-fn readme_config_reference_is_the_generated_one() {
+fn docs_config_reference_is_the_generated_one() {
     let o = osprey(&["config", "reference"]);
     assert_eq!(o.status.code(), Some(0));
     let generated = String::from_utf8(o.stdout).unwrap();
-    let readme =
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).unwrap();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/src/configuration.md");
+    let doc = std::fs::read_to_string(&path).unwrap();
     let begin = "<!-- config-reference:begin -->\n";
     let end = "<!-- config-reference:end -->";
-    let start = readme.find(begin).expect("README has the begin marker") + begin.len();
-    let stop = readme.find(end).expect("README has the end marker");
+    let start = doc
+        .find(begin)
+        .expect("docs/src/configuration.md has the begin marker")
+        + begin.len();
+    let stop = doc
+        .find(end)
+        .expect("docs/src/configuration.md has the end marker");
     assert_eq!(
-        &readme[start..stop],
+        &doc[start..stop],
         generated,
-        "README's config reference is stale: replace it with `osprey config reference`"
+        "docs/src/configuration.md's config reference is stale: replace the lines between its \
+         markers with `osprey config reference`"
     );
 }
