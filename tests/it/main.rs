@@ -14,6 +14,7 @@ mod common;
 mod control_attitude;
 mod control_baselines;
 mod control_position;
+mod docs_commands;
 mod dynamixel_packets;
 mod dynamixel_pty;
 mod estimate;
