@@ -275,10 +275,7 @@ fn small_capture(path: &Path) {
         payloads.push((50_001, 1511, bytes));
     }
     // pcap global header: magic, version 2.4, zone, sigfigs, snaplen, link type 101 (raw IP).
-    let mut cap = Vec::new();
-    for w in [0xa1b2_c3d4u32] {
-        cap.extend_from_slice(&w.to_le_bytes());
-    }
+    let mut cap = 0xa1b2_c3d4u32.to_le_bytes().to_vec();
     cap.extend_from_slice(&2u16.to_le_bytes());
     cap.extend_from_slice(&4u16.to_le_bytes());
     for w in [0u32, 0, 65_535, 101] {
