@@ -1,6 +1,6 @@
 //! Osprey: flight companion for an aerial manipulator (quadrotor + 2-DoF Dynamixel arm under
 //! OptiTrack), implementing "DDPG-Based Adaptive Robust Tracking Control for Aerial
-//! Manipulators With Decoupling Approach". See README.md for the architecture.
+//! Manipulators With Decoupling Approach". See docs/src/architecture.md for the architecture.
 
 // The flight path never unwraps or panics: bad input is a typed error (tests may unwrap).
 #![cfg_attr(

@@ -15,7 +15,7 @@
 //! [`ArmGeometry::inverse_nearest_or_closest`]: the elbow branch inside the policy's joint
 //! limits nearest the present joints — the branch the IK baseline picks. It removes the
 //! ambiguity the end-effector error leaves (two branches reach every target), which is where
-//! the extended policy's tail came from (README "Training the arm policy"). The flight code
+//! the extended policy's tail came from (docs/src/training.md). The flight code
 //! and the trainer both get it from this one function, with the spec's joint limits.
 //!
 //! The vector is a fixed-size `f32` array (no allocation on the flight path); every input

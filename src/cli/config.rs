@@ -12,7 +12,7 @@ pub enum ConfigCmd {
     Check { file: PathBuf },
     /// Print the effective configuration (FILE, or the defaults) with defaults filled in.
     Show { file: Option<PathBuf> },
-    /// Print the reference of every key (the README's config table) as Markdown.
+    /// Print the reference of every key (docs/src/configuration.md's table) as Markdown.
     Reference,
 }
 

@@ -32,8 +32,7 @@ pub struct TrainArgs {
     pub out: PathBuf,
     /// Observation: the paper's ξ, the extended vector (ξ + joint angles and rates, pitch
     /// rate), or `extended-ik` (extended + the joint error to the nearest IK solution; the
-    /// shipped default: the only one to meet every figure of issue #8, README "Training the
-    /// arm policy").
+    /// shipped default: the only one to meet every acceptance figure, docs/src/training.md).
     #[arg(long, default_value = "extended-ik", value_parser = ["paper", "extended", "extended-ik"])]
     pub obs: String,
     /// Reward gains β1,β2 of eq. (16) (the paper's -95,-50).
@@ -44,8 +43,7 @@ pub struct TrainArgs {
     pub beta_setpoint: f64,
     /// How an action becomes joint set-points: `absolute` (the paper: the set-points
     /// themselves, spanning the joint limits) or `increment:R` (a step of at most R rad/s ·
-    /// the 50 ms period from the previous set-point; the shipped default: README "Training
-    /// the arm policy").
+    /// the 50 ms period from the previous set-point; the shipped default: docs/src/training.md).
     #[arg(long, default_value = "increment:0.2")]
     pub action: String,
     /// How training draws targets: `joint` (joint angles uniform in the limits) or

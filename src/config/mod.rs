@@ -6,8 +6,8 @@
 //!
 //! Every section has `Default`, rejects unknown keys, and is checked by `validate()`, which
 //! reports every violation with its key, value and allowed range. Numeric ranges are written
-//! once, in the field table of [`reference`], and the same table produces the README's config
-//! reference, so documentation and checks cannot drift apart.
+//! once, in the field table of [`reference`], and the same table produces the book's config
+//! reference (docs/src/configuration.md), so documentation and checks cannot drift apart.
 
 mod locate;
 pub mod reference;

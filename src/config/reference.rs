@@ -1,7 +1,7 @@
 //! The config reference: every key's unit, allowed range and meaning, written once.
 //!
 //! `validate()` enforces the numeric ranges from this table, `osprey config reference`
-//! prints it as the Markdown table that the README carries, and a test checks that the
+//! prints it as the Markdown table that docs/src/configuration.md carries, and a test checks that the
 //! table and the structs name exactly the same keys — so the docs cannot go stale.
 
 use serde::Serialize;
@@ -731,7 +731,7 @@ fn flatten(prefix: &str, table: &toml::Table, out: &mut Vec<(String, String)>) {
     }
 }
 
-/// The README's config reference, as a Markdown table.
+/// The config reference of docs/src/configuration.md, as a Markdown table.
 pub fn markdown() -> String {
     let defaults = default_keys();
     let mut s = String::from("| key | default | allowed | meaning |\n|---|---|---|---|\n");

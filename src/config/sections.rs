@@ -460,7 +460,7 @@ impl ArmConfig {
 /// at ~20 rad/s, which oscillates once the velocity comes from 120 Hz mocap (DESIGN.md). With
 /// the defaults every axis has the double pole (s + 3)² (c1 + c2 = 6, 1 + c1 c2 = 9), and ρm
 /// puts the mass-adaptation pole near −c1 with the remaining pair well damped (see
-/// `control::position` tests and the README).
+/// `control::position` tests and docs/src/architecture.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PositionConfig {

@@ -1,6 +1,6 @@
 //! `osprey tune` through the binary (issue 10's acceptance, on the reduced `--quick` sweep:
-//! the default 208-flight sweep is too slow for a debug build in CI; README "Tuning the
-//! projection bounds" records the default sweep's figures): the recommended bounds contain
+//! the default 208-flight sweep is too slow for a debug build in CI; docs/src/tuning.md
+//! records the default sweep's figures): the recommended bounds contain
 //! every true total mass, the recommendation beats the paper's [0.8, 1.8] kg on the 0.5 kg
 //! case (whose 1.84 kg is outside it) and says so, the snippet is a valid config of exactly
 //! that setting, the CSV and the heatmap are written. `--from-log` centres the sweep on the

@@ -1,7 +1,7 @@
 //! Property tests (stable Rust, in the normal suite) of the parsers that take outside bytes
 //! and have no property test elsewhere: Dynamixel status packets, the config file, the
 //! flight-log reader, MAVLink signing and the GCS route's filter. The same parsers are fuzzed
-//! with libFuzzer in `fuzz/` (README "Fuzzing"); NatNet's properties are in
+//! with libFuzzer in `fuzz/` (docs/src/development.md, "Fuzzing"); NatNet's properties are in
 //! `natnet_robustness.rs`, MAVLink framing's exact counts in `mavlink_bad_input.rs`.
 
 use std::path::Path;
