@@ -268,14 +268,8 @@ impl ComputedTorque {
         let (b3d, tilt_limited) = limit_tilt(&f_w, c.max_tilt_rad);
         let att: UnitQuaternion<f64> = attitude_from_thrust_dir(&b3d, sp.yaw_rad);
         let r_f = state.att_w_flu * Vector3::z();
-        let raw = f_w.dot(&r_f);
-        let (thrust_n, saturation) = if raw > c.thrust_max_n {
-            (c.thrust_max_n, Saturation::High)
-        } else if raw < c.thrust_min_n {
-            (c.thrust_min_n, Saturation::Low)
-        } else {
-            (raw, Saturation::None)
-        };
+        let (thrust_n, saturation) =
+            Saturation::clamp(f_w.dot(&r_f), c.thrust_min_n, c.thrust_max_n);
         let mass = self.model.total_mass_kg();
         let out = PositionOutput {
             att_w_flu: att,

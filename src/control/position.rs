@@ -79,6 +79,32 @@ pub enum Saturation {
     High,
 }
 
+impl Saturation {
+    /// `raw` within `[min_n, max_n]`, and which bound it met.
+    pub fn clamp(raw: f64, min_n: f64, max_n: f64) -> (f64, Self) {
+        if raw > max_n {
+            (max_n, Self::High)
+        } else if raw < min_n {
+            (min_n, Self::Low)
+        } else {
+            (raw, Self::None)
+        }
+    }
+}
+
+/// The tracking errors of eq. (20): `e1 = ζ − ζd`, `ė1`, and `e2 = ė1 + c1 e1` (c1 diagonal,
+/// per axis). The backstepping baseline (ref. [34]) starts from the same errors.
+pub fn tracking_errors(
+    state: &VehicleState,
+    sp: &PositionSetpoint,
+    c1: &Vector3<f64>,
+) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+    let e1 = state.pos_w_m - sp.pos_w_m;
+    let e1_dot = state.vel_w_m_s - sp.vel_w_m_s;
+    let e2 = e1_dot + c1.component_mul(&e1);
+    (e1, e1_dot, e2)
+}
+
 /// One step's setpoint and the internals worth logging.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PositionOutput {
@@ -215,9 +241,7 @@ impl PositionLaw {
         check_dt(dt_s)?;
         check_inputs(state, sp)?;
         let g = GRAVITY_M_S2;
-        let e1 = state.pos_w_m - sp.pos_w_m;
-        let e1_dot = state.vel_w_m_s - sp.vel_w_m_s;
-        let e2 = e1_dot + self.c1.component_mul(&e1);
+        let (e1, e1_dot, e2) = tracking_errors(state, sp, &self.c1);
         let v = -e1 - self.c2.component_mul(&e2) + g * Vector3::z() + sp.acc_w_m_s2
             - self.c1.component_mul(&e1_dot);
         let r_f = state.att_w_flu * Vector3::z();
@@ -228,14 +252,11 @@ impl PositionLaw {
         let (b3d, tilt_limited) = limit_tilt(&v, self.max_tilt_rad);
         let att = attitude_from_thrust_dir(&b3d, sp.yaw_rad);
 
-        let thrust_raw = self.m_hat_kg * fbar_law;
-        let (thrust_n, saturation) = if thrust_raw > self.thrust_max_n {
-            (self.thrust_max_n, Saturation::High)
-        } else if thrust_raw < self.thrust_min_n {
-            (self.thrust_min_n, Saturation::Low)
-        } else {
-            (thrust_raw, Saturation::None)
-        };
+        let (thrust_n, saturation) = Saturation::clamp(
+            self.m_hat_kg * fbar_law,
+            self.thrust_min_n,
+            self.thrust_max_n,
+        );
         let fbar = thrust_n / self.m_hat_kg;
 
         // (27) with the applied F̄; frozen where it would push further into a saturation.

@@ -36,7 +36,7 @@ fn run_shipped_eval() -> Option<Value> {
 }
 
 #[test]
-fn given_the_shipped_model_when_evaluated_then_it_reproduces_the_figures_its_spec_records() {
+fn given_the_shipped_model_when_evaluated_then_it_reproduces_its_spec_and_meets_the_thresholds() {
     let Some(r) = shipped_eval() else { return };
     let spec: Value =
         serde_json::from_str(&std::fs::read_to_string("models/arm_policy.json").unwrap()).unwrap();
@@ -58,18 +58,14 @@ fn given_the_shipped_model_when_evaluated_then_it_reproduces_the_figures_its_spe
         );
     }
     assert_eq!(r["crashed"].as_u64(), Some(0));
-    // Issue #8's thresholds the shipped model meets (on the same evaluation, so no second
-    // 100-target run): final end-effector error median ≤ 1 cm, and RMS pitch during the
-    // reaches at least 2× lower than the IK baseline's.
+    // The thresholds the shipped model meets (on the same evaluation, so no second
+    // 100-target run: each costs a minute of a test thread): final end-effector error median
+    // ≤ 1 cm and p95 ≤ 2 cm, and RMS pitch during the reaches at least 2× lower than the IK
+    // baseline's.
     let f = |k: &str| r[k].as_f64().unwrap();
     assert!(f("ee_err_median_m") <= 0.01, "{r}");
+    assert!(f("ee_err_p95_m") <= 0.02, "{r}");
     assert!(f("ratio") >= 2.0, "{r}");
-}
-
-#[test]
-fn given_the_shipped_model_when_evaluated_then_its_p95_error_is_within_2_cm() {
-    let Some(r) = shipped_eval() else { return };
-    assert!(r["ee_err_p95_m"].as_f64().unwrap() <= 0.02, "{r}");
 }
 
 #[test]

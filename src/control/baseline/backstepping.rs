@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 use crate::control::controller::PositionController;
 use crate::control::position::{
     PositionOutput, PositionSetpoint, Saturation, attitude_from_thrust_dir, check_inputs,
-    limit_tilt,
+    limit_tilt, tracking_errors,
 };
 use crate::control::thrust_model::ThrustModel;
 use crate::control::{ControlError, GRAVITY_M_S2, VehicleState, check_dt, finite_quat, finite3};
@@ -186,9 +186,7 @@ impl Backstepping {
         check_dt(dt_s)?;
         check_inputs(state, sp)?;
         let g = GRAVITY_M_S2;
-        let e1 = state.pos_w_m - sp.pos_w_m;
-        let e1_dot = state.vel_w_m_s - sp.vel_w_m_s;
-        let e2 = e1_dot + self.k1.component_mul(&e1);
+        let (e1, e1_dot, e2) = tracking_errors(state, sp, &self.k1);
         // u = ζ̈d + k1(ζ̇d − ζ̇) + z1 + k2 z2 with z1 = −e1, z2 = −e2
         let u = sp.acc_w_m_s2 - self.k1.component_mul(&e1_dot) - e1 - self.k2.component_mul(&e2);
         let v = u + g * Vector3::z();
@@ -197,14 +195,11 @@ impl Backstepping {
 
         let r_f = state.att_w_flu * Vector3::z();
         let cos_tilt = r_f.z.max(self.cos_max_tilt);
-        let thrust_raw = self.mass_model_kg * v.z / cos_tilt;
-        let (thrust_n, saturation) = if thrust_raw > self.thrust_max_n {
-            (self.thrust_max_n, Saturation::High)
-        } else if thrust_raw < self.thrust_min_n {
-            (self.thrust_min_n, Saturation::Low)
-        } else {
-            (thrust_raw, Saturation::None)
-        };
+        let (thrust_n, saturation) = Saturation::clamp(
+            self.mass_model_kg * v.z / cos_tilt,
+            self.thrust_min_n,
+            self.thrust_max_n,
+        );
         let out = PositionOutput {
             att_w_flu: att,
             thrust_n,
