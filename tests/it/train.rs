@@ -26,6 +26,11 @@ fn shipped_eval() -> Option<Value> {
 fn run_shipped_eval() -> Option<Value> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     if !root.join(MODEL).exists() {
+        // The model ships with the repository: only a stripped checkout lacks it.
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI=true but {MODEL} is missing"
+        );
         eprintln!("skipped: no {MODEL}");
         return None;
     }

@@ -1,5 +1,7 @@
-//! The emulated flight controller flying the coupled plant (issue 5's last item), over real
-//! UDP on loopback with Osprey's own MAVLink `Link` as the companion, on the wall clock.
+//! The emulated flight controller flying the coupled plant, over real UDP on loopback with
+//! Osprey's own MAVLink `Link` as the companion, on the emulator's simulated clock: the test
+//! advances it 20 ms at a time once the emulator has received that step's setpoint, so every
+//! run is the same run however loaded the host is (no wall-clock sleep, no retry).
 //!
 //! Per personality: connect, stream level setpoints, engage OFFBOARD / GUIDED_NOGPS, arm;
 //! hover thrust + 15 % → the plant lifts off and climbs; a world-frame nose-down pitch
@@ -11,7 +13,7 @@
 //! from the emulator), as the mocap would give.
 
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use nalgebra::{UnitQuaternion, Vector3};
 use osprey::config::AutopilotProfile;
@@ -83,46 +85,64 @@ fn truth(fc: &FlightController) -> Truth {
     .expect("the emulator flies a PlantVehicle")
 }
 
-fn send(link: &Link, fc: &FlightController, sp: &AttitudeSetpoint) {
-    link.send_attitude_target(sp).unwrap();
-    let t = truth(fc);
-    link.send_vision(&VisionPose {
-        capture: osprey::time::Clock::now(link.options().clock.as_ref()),
-        pos_w_m: t.pos_w_m,
-        q_w_flu: t.att,
-        pos_var_m2: 1e-6,
-        att_var_rad2: 1e-5,
-        reset_counter: 0,
-        quality_pct: 100,
-    })
-    .unwrap();
+/// The emulator on its simulated clock, stepped by the test at 50 Hz of that clock.
+struct Sim<'a> {
+    link: &'a Link,
+    fc: &'a FlightController,
+    t_s: f64,
 }
 
-/// Stream `sp` at 50 Hz for `secs` (wall), or until `stop` says so.
-fn stream_for(
-    link: &Link,
-    fc: &FlightController,
-    secs: f64,
-    sp: impl Fn() -> AttitudeSetpoint,
-    stop: impl Fn() -> bool,
-) {
-    let end = Instant::now() + Duration::from_secs_f64(secs);
-    while Instant::now() < end && !stop() {
-        send(link, fc, &sp());
-        std::thread::sleep(Duration::from_millis(20));
+/// The control step, s, and the emulator's sub-step (the plant at 400 Hz).
+const STEP_S: f64 = 0.02;
+const SUBSTEP_S: f64 = 0.0025;
+
+impl Sim<'_> {
+    /// One step with `sp` streamed: the vision pose (the plant's truth, as the mocap would
+    /// give) and the setpoint go out, the emulator has received them, then its clock moves.
+    fn step(&mut self, sp: &AttitudeSetpoint) {
+        let t = truth(self.fc);
+        self.link
+            .send_vision(&VisionPose {
+                capture: osprey::time::Stamp::from_secs_f64(self.t_s),
+                pos_w_m: t.pos_w_m,
+                q_w_flu: t.att,
+                pos_var_m2: 1e-6,
+                att_var_rad2: 1e-5,
+                reset_counter: 0,
+                quality_pct: 100,
+            })
+            .unwrap();
+        // One socket, in order: the setpoint received means the vision pose was too.
+        let n = self.fc.setpoints_received();
+        self.link.send_attitude_target(sp).unwrap();
+        assert!(self.fc.wait_for_setpoint(n, T), "setpoint not received");
+        self.idle();
+    }
+
+    /// One step without a setpoint (the stream has stopped).
+    fn idle(&mut self) {
+        self.t_s += STEP_S;
+        self.fc.advance_to(self.t_s, SUBSTEP_S).unwrap();
+    }
+
+    /// Stream `sp` for `secs` of the emulator's time.
+    fn stream_for(&mut self, secs: f64, sp: &AttitudeSetpoint) {
+        for _ in 0..(secs / STEP_S).round() as usize {
+            self.step(sp);
+        }
+    }
+
+    /// Idle until `done`, for at most `secs` of the emulator's time.
+    fn idle_until(&mut self, secs: f64, what: &str, mut done: impl FnMut(&Self) -> bool) {
+        let end = self.t_s + secs;
+        while !done(self) {
+            assert!(self.t_s < end, "{what}: not within {secs} s");
+            self.idle();
+        }
     }
 }
 
-/// The emulated autopilot runs on the wall clock here (its offboard entry counts setpoints
-/// in the last second, its loss timeouts are wall time): judged on an attempt the host ran
-/// through.
 fn fly_and_failsafe(p: Personality, profile: AutopilotProfile) {
-    osprey_sitl::host::unless_host_paused(&format!("fly_and_failsafe {p:?}"), 3, || {
-        fly_and_failsafe_once(p, profile)
-    });
-}
-
-fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
     let plant = Plant::new(VehicleParams::default(), EnvironmentParams::default()).unwrap();
     let ground_z = plant.state().pos_w_m.z;
     let eta0 = plant.state().eta_rad;
@@ -139,7 +159,7 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
             .with_param("GUID_OPTIONS", 8.0)
             .with_param("GUID_TIMEOUT", 1.0),
     };
-    let fc = FlightController::spawn(cfg, Box::new(vehicle)).unwrap();
+    let fc = FlightController::spawn_simulated(cfg, Box::new(vehicle)).unwrap();
     let link = Link::open(LinkOptions::new(
         Endpoint::UdpOut {
             peer: fc.local_addr(),
@@ -147,20 +167,25 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
         profile,
     ))
     .unwrap();
+    // (The emulator greets a new peer with a heartbeat: its clock need not move for it.)
     link.wait_for_autopilot(T).unwrap();
     link.request_streams().unwrap();
+    let mut sim = Sim {
+        link: &link,
+        fc: &fc,
+        t_s: 0.0,
+    };
 
-    // Given a level setpoint stream at zero thrust, the companion engages and arms.
+    // Given a level setpoint stream at zero thrust, the companion engages and arms (PX4
+    // enters OFFBOARD only with a stream already running).
     let level = AttitudeSetpoint {
         q_w_flu: UnitQuaternion::identity(),
         thrust_norm: 0.0,
     };
-    std::thread::scope(|s| {
-        s.spawn(|| stream_for(&link, &fc, 20.0, || level, || link.status().armed));
-        std::thread::sleep(Duration::from_millis(300));
-        link.engage().unwrap();
-        link.arm().unwrap();
-    });
+    sim.stream_for(0.5, &level);
+    link.engage().unwrap();
+    link.arm().unwrap();
+    sim.stream_for(0.1, &level);
     assert!(fc.armed());
     assert_eq!(
         truth(&fc).contact,
@@ -173,7 +198,7 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
         q_w_flu: UnitQuaternion::identity(),
         thrust_norm: hover * 1.15,
     };
-    stream_for(&link, &fc, 1.5, || climb, || false);
+    sim.stream_for(1.5, &climb);
     let t_climb = truth(&fc);
     assert_eq!(t_climb.contact, Contact::Airborne);
     assert!(
@@ -217,7 +242,7 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
     };
     let x0 = truth(&fc).pos_w_m.x;
     let vx0 = truth(&fc).vel_w_m_s.x;
-    stream_for(&link, &fc, 1.0, || nose_down, || false);
+    sim.stream_for(1.0, &nose_down);
     let t_pitch = truth(&fc);
     // Body x (the nose) points below the horizon.
     let nose_w = t_pitch.att * Vector3::x();
@@ -247,10 +272,9 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
     assert!(pitch_mav < -0.1, "MAVLink pitch {pitch_mav}");
     let lp = tel.local_position.expect("LOCAL_POSITION_NED streamed");
     let ned = osprey::frames::ned_from_world(t_pitch.pos_w_m);
-    // The vision pose and the report are each a few tens of ms old (more on a loaded
-    // machine: wall-clock streams); allow what the plant moves in 150 ms. A frame or sign
-    // error would be metres off (z alone is −3.4 m).
-    let allowed = 0.05 + 0.15 * t_pitch.vel_w_m_s.norm();
+    // The vision pose and the report are each a step or two old; allow what the plant moves
+    // in 60 ms. A frame or sign error would be metres off (z alone is −3.4 m).
+    let allowed = 0.02 + 0.06 * t_pitch.vel_w_m_s.norm();
     assert!(
         (lp.pos_ned_m - ned).amax() < allowed,
         "{:?} vs {ned:?}",
@@ -261,29 +285,29 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
     // without a remote its failsafe setpoint descends at the land speed and holds zero
     // horizontal velocity); ArduPilot, after GUID_TIMEOUT, levels and holds its altitude in
     // GUIDED_NOGPS (no announcement, no mode change) until a LAND (here: the companion's).
-    let stopped = Instant::now();
+    let stopped_s = sim.t_s;
     let cursor = link.event_cursor();
     match p {
         Personality::Px4 => {
+            sim.idle_until(10.0, "PX4's offboard-loss failsafe", |s| {
+                !s.fc.failsafes().is_empty()
+            });
             link.wait_event(
                 cursor,
-                Duration::from_secs(10),
+                T,
                 |e| matches!(e, LinkEvent::ModeChanged { to, .. } if to.name() == "POSCTL"),
             )
             .expect("the companion sees the failsafe's mode change");
         }
         Personality::Ardupilot => {
-            let deadline = Instant::now() + Duration::from_secs(10);
-            while fc.failsafes().is_empty() {
-                assert!(Instant::now() < deadline, "no GUID_TIMEOUT");
-                std::thread::sleep(Duration::from_millis(20));
-            }
+            sim.idle_until(10.0, "GUID_TIMEOUT", |s| !s.fc.failsafes().is_empty());
             assert!(fc.failsafes()[0].reason.contains("GUID_TIMEOUT"));
             // The climb the last setpoint left it in is arrested (climb rate 0 at ≤ 2.5 m/s
             // of correction), then it holds: level, at one height, still in GUIDED_NOGPS.
-            std::thread::sleep(Duration::from_secs(2));
+            let from = sim.t_s;
+            sim.idle_until(2.1, "", |s| s.t_s >= from + 2.0 - 1e-9);
             let z0 = truth(&fc).pos_w_m.z;
-            std::thread::sleep(Duration::from_secs(1));
+            sim.idle_until(3.1, "", |s| s.t_s >= from + 3.0 - 1e-9);
             let t = truth(&fc);
             assert!(osprey::frames::tilt_rad(&t.att) < 0.05, "{:?}", t.att);
             assert!(
@@ -299,20 +323,14 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
     }
     let mut max_descent = 0.0f64;
     let mut levelled = false;
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while fc.armed() {
-        assert!(
-            Instant::now() < deadline,
-            "never disarmed: {:?}",
-            truth(&fc)
-        );
-        let t = truth(&fc);
+    sim.idle_until(60.0, "the failsafe's landing and disarm", |s| {
+        let t = truth(s.fc);
         if t.contact == Contact::Airborne {
             max_descent = max_descent.max(-t.vel_w_m_s.z);
         }
         levelled |= osprey::frames::tilt_rad(&t.att) < 0.02;
-        std::thread::sleep(Duration::from_millis(20));
-    }
+        !s.fc.armed()
+    });
     let down = truth(&fc);
     assert_eq!(down.contact, Contact::Grounded);
     assert!(
@@ -334,23 +352,17 @@ fn fly_and_failsafe_once(p: Personality, profile: AutopilotProfile) {
         matches!(e, LinkEvent::ArmedChanged { armed: false })
     })
     .expect("the companion sees the disarm");
-    // Disarmed = motors off (from the autopilot's next step on).
     let motors = || {
         fc.with_vehicle_as(|v: &mut PlantVehicle| v.motor_cmd_rad_s())
             .unwrap()
     };
-    let deadline = Instant::now() + T;
-    while motors() != [0.0; 4] {
-        assert!(
-            Instant::now() < deadline,
-            "motors {:?} after disarm",
-            motors()
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    // Disarmed = motors off, from the autopilot's next step on.
+    sim.idle();
+    assert_eq!(motors(), [0.0; 4], "motors after disarm");
     eprintln!(
-        "{p:?}: failsafe landing took {:.1} s wall, peak descent {max_descent:.2} m/s",
-        stopped.elapsed().as_secs_f64()
+        "{p:?}: failsafe landing took {:.1} s of the emulator's time, peak descent \
+         {max_descent:.2} m/s",
+        sim.t_s - stopped_s
     );
 }
 

@@ -190,6 +190,12 @@ fn given_the_shipped_policy_in_wire_mode_when_reaching_then_the_end_effector_get
         .map(PathBuf::from)
         .unwrap_or_else(|| root.join("models/arm_policy.onnx"));
     if !onnx.exists() {
+        // The model ships with the repository: only a stripped checkout lacks it.
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI=true but {} is missing",
+            onnx.display()
+        );
         println!("skipped: no {}", onnx.display());
         return;
     }
