@@ -11,41 +11,12 @@ use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use osprey::arm::observation::{Observation, ObservationKind};
-use osprey::arm::onnx::{Activation, Dense, export_mlp};
+use osprey::arm::onnx::{export_mlp, random_mlp};
 use osprey::arm::spec::{JointLimitsSpec, PolicySpec, TrainingSpec, sha256_hex};
 use osprey::arm::{ArmGeometry, ArmPolicy, ArmState, JointAngles};
 
-fn random_actor(sizes: &[usize]) -> Vec<(Dense, Activation)> {
-    let mut s = 0x9e37_79b9_7f4a_7c15u64;
-    let mut next = move || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-    };
-    let n = sizes.len() - 1;
-    (0..n)
-        .map(|k| {
-            let (n_in, n_out) = (sizes[k], sizes[k + 1]);
-            let gain = 1.0 / (n_in as f32).sqrt();
-            let dense = Dense {
-                n_in,
-                n_out,
-                weight: (0..n_in * n_out).map(|_| next() * gain).collect(),
-                bias: (0..n_out).map(|_| next() * 0.1).collect(),
-            };
-            let act = if k + 1 == n {
-                Activation::Tanh
-            } else {
-                Activation::Relu
-            };
-            (dense, act)
-        })
-        .collect()
-}
-
 fn policy() -> ArmPolicy {
-    let layers = random_actor(&[7, 64, 64, 2]);
+    let layers = random_mlp(&[7, 64, 64, 2], 0x9e37_79b9_7f4a_7c15);
     let bytes = export_mlp("obs", "action", &layers).expect("export");
     let limits = JointLimitsSpec {
         min_rad: [3.15, -2.6],

@@ -17,6 +17,7 @@ pub mod frames;
 pub mod io;
 pub mod log;
 pub mod review;
+pub mod rng;
 pub mod runtime;
 pub mod scorecard;
 pub mod time;

@@ -34,6 +34,8 @@ pub mod host;
 pub mod inner;
 pub mod motive;
 pub mod plant;
+/// The project's one seeded generator (the library's).
+pub use osprey::rng;
 pub mod servo;
 pub mod starve;
 pub mod suite;

@@ -399,43 +399,39 @@ pub fn forward(layers: &[(Dense, Activation)], x: &[f32]) -> Result<Vec<f32>, Ex
     Ok(cur)
 }
 
+/// A deterministic pseudo-random MLP (ReLU layers, a tanh output; weights scaled by
+/// 1/√n_in), for the tests and benchmarks of the export and the runtime.
+pub fn random_mlp(sizes: &[usize], seed: u64) -> Vec<(Dense, Activation)> {
+    let mut rng = crate::rng::Rng::new(seed);
+    let mut next = move || (rng.uniform() * 2.0 - 1.0) as f32;
+    let n = sizes.len() - 1;
+    (0..n)
+        .map(|k| {
+            let (n_in, n_out) = (sizes[k], sizes[k + 1]);
+            let gain = 1.0 / (n_in as f32).sqrt();
+            let weight = (0..n_in * n_out).map(|_| next() * gain).collect();
+            let bias = (0..n_out).map(|_| next() * 0.1).collect();
+            let act = if k + 1 == n {
+                Activation::Tanh
+            } else {
+                Activation::Relu
+            };
+            (
+                Dense {
+                    n_in,
+                    n_out,
+                    weight,
+                    bias,
+                },
+                act,
+            )
+        })
+        .collect()
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-
-    /// A small deterministic pseudo-random MLP (xorshift; no rand dependency in the library).
-    pub(crate) fn random_mlp(sizes: &[usize], seed: u64) -> Vec<(Dense, Activation)> {
-        let mut s = seed.max(1);
-        let mut next = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        };
-        let n = sizes.len() - 1;
-        (0..n)
-            .map(|k| {
-                let (n_in, n_out) = (sizes[k], sizes[k + 1]);
-                let gain = 1.0 / (n_in as f32).sqrt();
-                let weight = (0..n_in * n_out).map(|_| next() * gain).collect();
-                let bias = (0..n_out).map(|_| next() * 0.1).collect();
-                let act = if k + 1 == n {
-                    Activation::Tanh
-                } else {
-                    Activation::Relu
-                };
-                (
-                    Dense {
-                        n_in,
-                        n_out,
-                        weight,
-                        bias,
-                    },
-                    act,
-                )
-            })
-            .collect()
-    }
 
     #[test]
     fn given_an_mlp_when_exported_then_the_bytes_decode_to_the_graph() {

@@ -246,7 +246,7 @@ pub(crate) mod tests {
     pub(crate) fn random_policy(
         seed: u64,
     ) -> (Vec<(onnx::Dense, Activation)>, Vec<u8>, PolicySpec) {
-        let layers = onnx::tests::random_mlp(&[7, 64, 64, 2], seed);
+        let layers = onnx::random_mlp(&[7, 64, 64, 2], seed);
         let bytes = onnx::export_mlp("obs", "action", &layers).unwrap();
         let spec = example(sha256_hex(&bytes));
         (layers, bytes, spec)
@@ -259,15 +259,10 @@ pub(crate) mod tests {
         (m, j)
     }
 
-    /// xorshift in [−1.5, 1.5): inputs a little past the normalised range.
+    /// Uniform in [−1.5, 1.5): inputs a little past the normalised range.
     fn rng(seed: u64) -> impl FnMut() -> f32 {
-        let mut s = seed;
-        move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 3.0 - 1.5
-        }
+        let mut r = crate::rng::Rng::new(seed);
+        move || (r.uniform() * 3.0 - 1.5) as f32
     }
 
     #[test]
@@ -371,7 +366,7 @@ pub(crate) mod tests {
     #[test]
     fn given_a_model_of_another_shape_then_load_reports_the_shape() {
         // An actor for the extended observation (12 inputs) under a paper-ξ spec (7).
-        let layers = onnx::tests::random_mlp(&[12, 16, 2], 18);
+        let layers = onnx::random_mlp(&[12, 16, 2], 18);
         let bytes = onnx::export_mlp("obs", "action", &layers).unwrap();
         let spec = example(sha256_hex(&bytes));
         let e = ArmPolicy::from_bytes(&bytes, spec, Path::new("m.onnx")).unwrap_err();
@@ -389,7 +384,7 @@ pub(crate) mod tests {
             other => panic!("{other}"),
         }
         // Three outputs instead of two.
-        let layers = onnx::tests::random_mlp(&[7, 16, 3], 19);
+        let layers = onnx::random_mlp(&[7, 16, 3], 19);
         let bytes = onnx::export_mlp("obs", "action", &layers).unwrap();
         let e =
             ArmPolicy::from_bytes(&bytes, example(sha256_hex(&bytes)), Path::new("m")).unwrap_err();
@@ -407,7 +402,7 @@ pub(crate) mod tests {
 
     #[test]
     fn given_other_tensor_names_then_load_reports_the_names() {
-        let layers = onnx::tests::random_mlp(&[7, 16, 2], 20);
+        let layers = onnx::random_mlp(&[7, 16, 2], 20);
         let bytes = onnx::export_mlp("xi", "action", &layers).unwrap();
         let e =
             ArmPolicy::from_bytes(&bytes, example(sha256_hex(&bytes)), Path::new("m")).unwrap_err();
@@ -426,7 +421,7 @@ pub(crate) mod tests {
 
     #[test]
     fn given_an_extended_observation_policy_then_it_loads_and_acts() {
-        let layers = onnx::tests::random_mlp(&[12, 32, 2], 22);
+        let layers = onnx::random_mlp(&[12, 32, 2], 22);
         let bytes = onnx::export_mlp("obs", "action", &layers).unwrap();
         let mut spec = example(sha256_hex(&bytes));
         spec.input.shape = vec![-1, 12];
@@ -445,7 +440,7 @@ pub(crate) mod tests {
 
     #[test]
     fn given_nan_weights_then_the_output_is_a_bad_output_error() {
-        let mut layers = onnx::tests::random_mlp(&[7, 16, 2], 21);
+        let mut layers = onnx::random_mlp(&[7, 16, 2], 21);
         layers[1].0.bias[0] = f32::NAN;
         let bytes = onnx::export_mlp("obs", "action", &layers).unwrap();
         let mut p =

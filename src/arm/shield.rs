@@ -330,7 +330,7 @@ mod tests {
 
     #[test]
     fn given_a_policy_whose_weights_are_nan_then_the_shield_falls_back() {
-        let mut layers = onnx::tests::random_mlp(&[7, 16, 2], 4);
+        let mut layers = onnx::random_mlp(&[7, 16, 2], 4);
         for w in &mut layers[0].0.weight {
             *w = f32::NAN;
         }

@@ -320,7 +320,7 @@ mod policy_tests {
         let dir = tempfile::tempdir().unwrap();
         let m = dir.path().join("p.onnx");
         cfg.arm.policy_onnx = Some(m.display().to_string());
-        let layers = onnx::tests::random_mlp(&[7, 8, 2], 4);
+        let layers = onnx::random_mlp(&[7, 8, 2], 4);
         let bytes = onnx::export_mlp("obs", "action", &layers).unwrap();
         std::fs::write(
             dir.path().join("p.json"),

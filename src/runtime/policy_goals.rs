@@ -247,7 +247,7 @@ mod tests {
     }
 
     fn nan_actor() -> (Vec<u8>, PolicySpec) {
-        let mut layers = onnx::tests::random_mlp(&[7, 16, 2], 3);
+        let mut layers = onnx::random_mlp(&[7, 16, 2], 3);
         layers[0].0.weight[0] = f32::NAN;
         let bytes = onnx::export_mlp("obs", "action", &layers).unwrap();
         let spec = example(sha256_hex(&bytes));
@@ -515,7 +515,7 @@ task = "reach"
 
     #[test]
     fn given_an_extended_policy_then_track_feeds_it_joints_rates_and_pitch_rate() {
-        let layers = onnx::tests::random_mlp(&[12, 8, 2], 9);
+        let layers = onnx::random_mlp(&[12, 8, 2], 9);
         let bytes = onnx::export_mlp("obs", "action", &layers).unwrap();
         let mut spec = example(sha256_hex(&bytes));
         spec.input.shape = vec![-1, 12];
@@ -557,7 +557,7 @@ task = "reach"
     }
     #[test]
     fn given_an_extended_ik_policy_then_track_feeds_it_the_joint_error_to_the_specs_ik() {
-        let layers = onnx::tests::random_mlp(&[14, 8, 2], 9);
+        let layers = onnx::random_mlp(&[14, 8, 2], 9);
         let bytes = onnx::export_mlp("obs", "action", &layers).unwrap();
         let mut spec = example(sha256_hex(&bytes));
         spec.input.shape = vec![-1, 14];

@@ -15,21 +15,15 @@ use mavlink::{MavHeader, SigningConfig, SigningData};
 use osprey::config::AutopilotProfile;
 use osprey::io::mavlink::{Endpoint, Link, LinkOptions, SigningKey, SigningOptions};
 
-/// xorshift64*: deterministic garbage without a dependency.
-struct Rng(u64);
+/// Deterministic garbage from the project's one seeded generator.
+struct Rng(osprey::rng::Rng);
 impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
     fn below(&mut self, n: u64) -> u64 {
-        self.next() % n
+        self.0.next_u64() % n
     }
     fn fill(&mut self, out: &mut Vec<u8>, n: usize) {
         for _ in 0..n {
-            out.push(self.next() as u8);
+            out.push(self.0.next_u64() as u8);
         }
     }
 }
@@ -92,7 +86,7 @@ fn wait_read(link: &Link, bytes: u64) {
 fn ten_megabytes_of_garbage_interleaved_with_valid_frames() {
     let (link, addr) = udpin_link(None);
     let ap = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+    let mut rng = Rng(osprey::rng::Rng::new(0x9E37_79B9_7F4A_7C15));
     let (mut valid, mut bad_crc, mut unknown, mut foreign, mut trunc_end) = (0u32, 0, 0, 0, 0);
     let mut garbage = 0usize;
     let mut sent = 0u64;

@@ -14,7 +14,8 @@
 //! rotation noise, occlusion (tracking-valid false), dropouts (no frames) and packet loss.
 
 mod plant_source;
-pub mod rng;
+// The one seeded generator lives at the crate root; the old path stays.
+pub use crate::rng;
 mod server;
 mod source;
 

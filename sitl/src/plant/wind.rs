@@ -5,56 +5,19 @@
 //! step and held over the step. Drag is linear in the air-relative velocity, applied at the
 //! body origin: `F_B = −D Rᵀ(ζ̇ − v_wind)`, D = diag(aero.linear_drag_b_n_s_m).
 //!
-//! The generator is a 64-bit xorshift (Marsaglia 2003) with Box–Muller normals: tiny,
-//! deterministic for a seed, and good enough for a disturbance (not for statistics).
+//! The gusts are drawn from the simulator's one seeded generator ([`crate::rng::Rng`]).
 
 use nalgebra::Vector3;
 
 use super::params::WindParams;
-
-/// xorshift64: period 2⁶⁴ − 1; seed 0 is mapped to a fixed non-zero value.
-#[derive(Debug, Clone, PartialEq)]
-pub struct XorShift64(u64);
-
-impl XorShift64 {
-    /// Generator seeded with `seed` (0 is replaced, xorshift has no zero state).
-    pub fn new(seed: u64) -> Self {
-        Self(if seed == 0 {
-            0x9E37_79B9_7F4A_7C15
-        } else {
-            seed
-        })
-    }
-
-    /// Next raw 64-bit value.
-    pub fn next_u64(&mut self) -> u64 {
-        let mut x = self.0;
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        self.0 = x;
-        x
-    }
-
-    /// Uniform in (0, 1): 53 random bits, never exactly 0 (Box–Muller takes its log).
-    pub fn next_open01(&mut self) -> f64 {
-        ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-
-    /// Standard normal (Box–Muller, one of the pair).
-    pub fn next_normal(&mut self) -> f64 {
-        let u1 = self.next_open01();
-        let u2 = self.next_open01();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-}
+use crate::rng::Rng;
 
 /// Wind state: the current gust and the generator that drives it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Wind {
     params: WindParams,
     gust_w_m_s: Vector3<f64>,
-    rng: XorShift64,
+    rng: Rng,
 }
 
 impl Wind {
@@ -63,7 +26,7 @@ impl Wind {
         Self {
             params: params.clone(),
             gust_w_m_s: Vector3::zeros(),
-            rng: XorShift64::new(params.seed),
+            rng: Rng::new(params.seed),
         }
     }
 
@@ -81,7 +44,7 @@ impl Wind {
         let a = (-dt_s / self.params.gust_tau_s).exp();
         let b = (1.0 - a * a).sqrt();
         for (i, s) in sigma.iter().enumerate() {
-            let n = self.rng.next_normal();
+            let n = self.rng.gaussian();
             self.gust_w_m_s[i] = a * self.gust_w_m_s[i] + s * b * n;
         }
     }

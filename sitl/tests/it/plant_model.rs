@@ -11,7 +11,6 @@
 use nalgebra::{Matrix3, Rotation3, SVector, Vector2, Vector3};
 use osprey_sitl::plant::{
     Configuration, EulerZxy, Model, PayloadParams, Vector8, VehicleParams, quaternion_zxy,
-    wind::XorShift64,
 };
 use proptest::prelude::*;
 
@@ -198,8 +197,8 @@ proptest! {
 /// 200 seeded random states (with and without payload): worst relative residual.
 #[test]
 fn equations_of_motion_match_the_lagrangian() {
-    let mut rng = XorShift64::new(42);
-    let mut uni = |lo: f64, hi: f64| lo + (hi - lo) * rng.next_open01();
+    let mut rng = osprey_sitl::rng::Rng::new(42);
+    let mut uni = |lo: f64, hi: f64| lo + (hi - lo) * rng.uniform();
     let mut worst = 0.0_f64;
     for case in 0..200 {
         let m = model(case % 2 == 1);
@@ -316,17 +315,15 @@ fn mass_matrix_equals_eq3_sum_of_body_jacobians() {
 /// `M(q) ν̇ + (C ν + G) = B τ` for the ν̇ the plant integrates, and `G` is the ν = 0 bias.
 #[test]
 fn public_mass_matrix_bias_and_input_matrix_reproduce_the_plant() {
-    use osprey_sitl::plant::{
-        EnvironmentParams, Plant, PlantInput, PlantState, rotors, wind::XorShift64,
-    };
+    use osprey_sitl::plant::{EnvironmentParams, Plant, PlantInput, PlantState, rotors};
     let mut params = VehicleParams::default();
     params.aero.linear_drag_b_n_s_m = [0.0; 3];
     let env = EnvironmentParams {
         ground_enabled: false,
         ..EnvironmentParams::default()
     };
-    let mut rng = XorShift64::new(9);
-    let mut uni = |lo: f64, hi: f64| lo + (hi - lo) * rng.next_open01();
+    let mut rng = osprey_sitl::rng::Rng::new(9);
+    let mut uni = |lo: f64, hi: f64| lo + (hi - lo) * rng.uniform();
     for _ in 0..50 {
         let qe = V8::from_fn(|_, _| uni(-1.0, 1.0));
         let c = config(&qe);

@@ -61,37 +61,16 @@ impl PointMass {
     }
 }
 
-/// xorshift64* with Box–Muller: deterministic Gaussian noise without a dependency.
-pub struct Gauss {
-    state: u64,
-    spare: Option<f64>,
-}
+/// Deterministic Gaussian noise from the project's one seeded generator.
+pub struct Gauss(osprey::rng::Rng);
 
 impl Gauss {
     pub fn new(seed: u64) -> Self {
-        Self {
-            state: seed.max(1),
-            spare: None,
-        }
-    }
-
-    fn uniform(&mut self) -> f64 {
-        self.state ^= self.state >> 12;
-        self.state ^= self.state << 25;
-        self.state ^= self.state >> 27;
-        let x = self.state.wrapping_mul(0x2545_F491_4F6C_DD1D);
-        ((x >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        Self(osprey::rng::Rng::new(seed))
     }
 
     pub fn normal(&mut self) -> f64 {
-        if let Some(s) = self.spare.take() {
-            return s;
-        }
-        let (u1, u2) = (self.uniform(), self.uniform());
-        let r = (-2.0 * u1.ln()).sqrt();
-        let t = std::f64::consts::TAU * u2;
-        self.spare = Some(r * t.sin());
-        r * t.cos()
+        self.0.gaussian()
     }
 
     pub fn vec3(&mut self, sigma: f64) -> Vector3<f64> {

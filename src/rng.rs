@@ -1,7 +1,8 @@
-//! A small seeded generator (SplitMix64) with Gaussian samples: reproducible scenario noise
-//! without a dependency.
+//! The project's one seeded generator (SplitMix64) with Gaussian samples, without a
+//! dependency: the simulator's scenario and mocap noise, wind gusts and randomized draws, the
+//! trainer's exploration, and the random networks and inputs of the tests and benchmarks.
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Rng(u64);
 
 impl Rng {
