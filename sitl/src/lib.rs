@@ -15,6 +15,8 @@
 //! * [`firmware`] — real PX4 SITL firmware as the world's autopilot (its simulator protocol,
 //!   lockstep), flying the same plant.
 //! * [`servo`] — an emulated Dynamixel XH430 bus speaking Protocol 2.0 on a pseudo-terminal.
+//! * [`closed_loop`] — the one closed loop (plant, mocap and setpoint queues, autopilot, servos,
+//!   `Companion::tick`) that the fast SITL and the training environment both fly.
 //! * [`computed_torque`] — the coupled computed-torque baseline of Table I (full M, C, G per tick).
 //! * [`coupling`] — the servo bus driving the plant's joints ([`coupling::ServoJoints`]) and
 //!   the plant stepped in wall-clock time for wire-level runs ([`coupling::RealTimePlant`]).
@@ -25,6 +27,7 @@
 //! * [`tune`] — `osprey tune`'s sweep of the mass projection bounds and the adaptive/robust
 //!   gains over payload cases in the fast SITL (rayon), its cost, CSV and heatmap.
 
+pub mod closed_loop;
 pub mod computed_torque;
 pub mod coupling;
 pub mod fast;

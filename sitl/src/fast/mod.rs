@@ -31,27 +31,21 @@ pub mod randomize;
 pub mod scenario;
 pub mod servo;
 
-use std::collections::VecDeque;
 use std::time::Instant;
 
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use osprey::config::{Config, PositionConfig};
 use osprey::control::controller::PositionController;
 use osprey::control::registry;
-use osprey::estimate::MocapSample;
-use osprey::runtime::guards::servo::ServoSample;
-use osprey::runtime::tick::{
-    ArmInput, AutopilotInput, Companion, FlightCommand, MissionInput, TickInputs, failsafe_name,
-};
+use osprey::runtime::tick::{Companion, TickInputs, TickOutputs, failsafe_name};
 use osprey::scorecard::{self, MassEvent, Mode, Scorecard};
 use osprey::time::Stamp;
 use osprey::traj::{Hover, Lemniscate, MinSnap, Reference, Sequence, Takeoff, Trajectory};
 
-use crate::inner::{
-    AttitudePath, AttitudeTarget, InnerConfig, InnerLoop, Measured, locked_arm_inertia,
-};
+use crate::closed_loop::{ClosedLoop, LoopSetup, Mission, World};
+use crate::inner::{AttitudePath, AttitudeTarget, InnerConfig, InnerLoop, locked_arm_inertia};
 use crate::motive::rng::Rng;
-use crate::plant::{EnvironmentParams, PayloadParams, Plant, PlantInput, euler_zxy};
+use crate::plant::{EnvironmentParams, PayloadParams, Plant, euler_zxy};
 use scenario::{FigureSpec, PayloadAction};
 pub use scenario::{Scenario, ScenarioError};
 use servo::ArmServos;
@@ -129,53 +123,7 @@ fn within(w: Option<(f64, f64)>, t: f64) -> bool {
     w.is_some_and(|(a, b)| t >= a && t < b)
 }
 
-/// Descent rate of the emulated autopilot's LAND.
-pub const LAND_SPEED_M_S: f64 = 0.5;
-
-/// What the fast world's autopilot reports: its attitude, armed, in the companion's mode
-/// (PX4 OFFBOARD) until the pilot takes over (POSCTL).
-fn fast_autopilot_state(
-    att_w_flu: &UnitQuaternion<f64>,
-    pilot: bool,
-) -> osprey::log::record::AutopilotState {
-    osprey::log::record::AutopilotState {
-        att_w_flu: *att_w_flu,
-        custom_mode: if pilot { 3 << 16 } else { 6 << 16 },
-        base_mode: 0x81 | 0x08,
-        armed: true,
-        mode: if pilot { "POSCTL" } else { "OFFBOARD" },
-    }
-}
-
-fn servo_sample(now: Stamp, faults: &Faults, t: f64) -> ServoSample {
-    let mut s = ServoSample::healthy(now);
-    if let Some((from, bits)) = faults.servo_error_from_s {
-        if t >= from {
-            s.hardware_errors[0] = osprey::io::dynamixel::error::HardwareErrors(bits);
-        }
-    }
-    s
-}
-
-/// The emulated autopilot's own LAND (what PX4's and ArduPilot's land modes do once the
-/// companion asks for it): level attitude, descend at 0.5 m/s on its own vertical-speed
-/// estimate (the truth here), with the thrust it knows hovers the vehicle.
-fn autopilot_land(
-    plant: &Plant,
-    rotors: &crate::plant::RotorParams,
-    g: f64,
-    speed_m_s: f64,
-) -> AttitudeTarget {
-    const GAIN_PER_M_S: f64 = 0.6;
-    let full_scale = 4.0 * rotors.k_f * rotors.speed_max_rad_s.powi(2);
-    let hover = plant.total_mass_kg() * g / full_scale;
-    let vz = plant.state().vel_w_m_s.z;
-    let yaw = euler_zxy(&plant.state().att_bw).yaw_rad;
-    AttitudeTarget {
-        att_w_flu: UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
-        thrust_norm: (hover * (1.0 + GAIN_PER_M_S * (-speed_m_s - vz))).clamp(0.0, 1.0),
-    }
-}
+pub use crate::closed_loop::LAND_SPEED_M_S;
 
 /// One controller step's record (the scorecard is computed from these).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -326,7 +274,8 @@ pub fn run_named(
 }
 
 /// Fly `controller` (built from `cfg`, the config of [`companion_config`]) through
-/// `scenario`: the companion's [`Companion::tick`] with `cfg`'s guards.
+/// `scenario`: the companion's [`Companion::tick`] with `cfg`'s guards, in the
+/// [`ClosedLoop`] the training environment flies too.
 pub fn run(
     scenario: &Scenario,
     cfg: &Config,
@@ -334,15 +283,106 @@ pub fn run(
     opts: &RunOptions,
 ) -> Result<Flight, FastError> {
     let wall = Instant::now();
-    let setup = |message: String| FastError::Setup {
-        scenario: scenario.name.clone(),
-        message,
-    };
     let seed = opts.seed.unwrap_or(scenario.seed);
     // The seed's draws of the scenario's [randomize] table (`randomize`): the world flown.
     let (drawn, _) = scenario.for_seed(seed)?;
     let scenario = &drawn;
     let path = opts.attitude.unwrap_or(scenario.autopilot.attitude);
+    let (mut lp, traj) = build_loop(scenario, cfg, controller, opts, seed, path)?;
+    let mut world = FastWorld {
+        scenario,
+        faults: &opts.faults,
+        trace: Vec::with_capacity((scenario.duration_s * scenario.mocap.rate_hz) as usize + 8),
+        traj,
+        guard_events: Vec::new(),
+        other_events: Vec::new(),
+        failsafes: Vec::new(),
+    };
+    let dt = lp.dt_s();
+    let n_steps = (scenario.duration_s / dt).round() as u64;
+    let mut next_event = 0usize;
+    let mut events: Vec<MassEvent> = Vec::new();
+    let (mut crashed, mut landed) = (false, false);
+    let mut sim_s = 0.0;
+    for _ in 0..n_steps {
+        let t = lp.time_s();
+        sim_s = t;
+        payload_events(scenario, &mut lp, t, &mut next_event, &mut events)?;
+        let report = lp.step(&mut world);
+        if report.pilot_took_over {
+            flag(&mut world.failsafes, "pilot_takeover");
+        }
+        if report.autopilot_error {
+            flag(&mut world.failsafes, "autopilot_error");
+        }
+        if report.plant_error.is_some() {
+            crashed = true;
+            break;
+        }
+        let plant = lp.plant();
+        let tilt = osprey::frames::tilt_rad(&plant.state().att_bw);
+        if tilt > 1.0 {
+            flag(&mut world.failsafes, "tilt_limit");
+        }
+        let touched_after_takeoff = plant
+            .last_touchdown()
+            .is_some_and(|td| td.time_s > scenario.takeoff.duration_s);
+        if lp.landing() && plant.contact() == crate::plant::Contact::Grounded {
+            // The autopilot landed and disarms: the flight ends here, not in a crash.
+            landed = true;
+            break;
+        }
+        if tilt > std::f64::consts::FRAC_PI_2 || touched_after_takeoff {
+            crashed = true;
+            break;
+        }
+    }
+    if lp.inner().error_count() > 0 {
+        flag(&mut world.failsafes, "autopilot_error");
+    }
+    let counts = lp.counts();
+    let card = score(
+        scenario,
+        lp.companion().controller(),
+        opts,
+        path,
+        seed,
+        &world.trace,
+        &events,
+        scenario.score_from_s(),
+        sim_s + dt,
+        wall.elapsed().as_secs_f64(),
+        (counts.frames_rx, counts.frames_dropped, counts.setpoints_tx),
+        world.failsafes,
+        crashed,
+    );
+    Ok(Flight {
+        guard_events: world.guard_events,
+        other_events: world.other_events,
+        land_commanded_s: lp.land_commanded_s(),
+        landed,
+        pilot_override: lp.companion().pilot_override(),
+        card,
+        trace: world.trace,
+        servo_saturated_steps: lp.servos().saturated_steps(),
+        inner_updates: lp.inner().update_count(),
+    })
+}
+
+/// The scenario's world around the companion: plant (with the scenario's [plant] changes),
+/// the emulated autopilot (flying `path`, mixing with the vehicle as it knows it), servos.
+fn build_loop(
+    scenario: &Scenario,
+    cfg: &Config,
+    controller: Box<dyn PositionController>,
+    opts: &RunOptions,
+    seed: u64,
+    path: AttitudePath,
+) -> Result<(ClosedLoop, Sequence), FastError> {
+    let setup = |message: String| FastError::Setup {
+        scenario: scenario.name.clone(),
+        message,
+    };
     // `params`: the vehicle as the autopilot's mixer knows it; the plant is built with the
     // scenario's [plant] changes on top.
     let mut params = scenario.vehicle_params()?;
@@ -358,316 +398,155 @@ pub fn run(
         wind: scenario.wind.clone(),
         ..EnvironmentParams::default()
     };
-    let g = env.gravity_m_s2;
     let mut plant = Plant::new(built, env).map_err(|e| setup(e.to_string()))?;
     plant.set_rotor_thrust_loss(scenario.plant.thrust_loss);
-    let start = plant.state().pos_w_m;
-    let traj = trajectory(scenario, start)?;
-
+    let traj = trajectory(scenario, plant.state().pos_w_m)?;
     let eta0 = plant.state().eta_rad;
     let inner_cfg = InnerConfig {
         path,
         ..InnerConfig::for_vehicle(&params.rotors, locked_arm_inertia(plant.model(), &eta0))
     };
-    let mut inner = InnerLoop::new(inner_cfg, &params.rotors).map_err(|e| setup(e.to_string()))?;
-    let mut servos = ArmServos::new(
+    let inner = InnerLoop::new(inner_cfg, &params.rotors).map_err(|e| setup(e.to_string()))?;
+    let servos = ArmServos::new(
         [eta0.x, eta0.y],
         scenario.arm.profile_velocity_rad_s,
         scenario.arm.profile_accel_rad_s2,
     );
-    let mut companion =
+    let companion =
         Companion::new(cfg, controller, Stamp::ZERO).map_err(|e| setup(e.to_string()))?;
-    let mut landing = false;
-    let mut landed = false;
-    let mut land_commanded_s = None;
-    let mut guard_events = Vec::new();
-    let mut other_events = Vec::new();
-    let faults = &opts.faults;
-    let mut pilot = false;
-
-    let mut rng = Rng::new(seed ^ 0x6f73_7072_6579);
-    let dt = 1.0 / scenario.plant_rate_hz;
-    let n_steps = (scenario.duration_s / dt).round() as u64;
-    let mocap_period = 1.0 / scenario.mocap.rate_hz;
-    let mut next_frame_s = 0.0;
-    let mut frames: VecDeque<(f64, MocapSample)> = VecDeque::new();
-    let mut setpoints: VecDeque<(f64, AttitudeTarget)> = VecDeque::new();
-    let mut target = AttitudeTarget {
-        att_w_flu: UnitQuaternion::identity(),
-        thrust_norm: 0.0,
-    };
-    let mut arm_goal = scenario.arm.reference(0.0).0;
-    let mut next_event = 0usize;
-    let mut events: Vec<MassEvent> = Vec::new();
-    let score_from = scenario.score_from_s();
-
-    let mut trace: Vec<TraceSample> =
-        Vec::with_capacity((scenario.duration_s * scenario.mocap.rate_hz) as usize + 8);
-    let (mut frames_rx, mut frames_dropped, mut setpoints_tx) = (0u64, 0u64, 0u64);
-    let mut failsafes: Vec<String> = Vec::new();
-    let flag = |f: &mut Vec<String>, what: &str| {
-        if !f.iter().any(|x| x == what) {
-            f.push(what.to_string());
-        }
-    };
-    let mut crashed = false;
-    let mut sim_s = 0.0;
-    let mut last_joint_torque = [0.0; 2];
-
-    for k in 0..n_steps {
-        let t = k as f64 * dt;
-        sim_s = t;
-        // Payload events due now.
-        while let Some(ev) = scenario.payload.get(next_event) {
-            if ev.t_s > t + 1e-9 {
-                break;
-            }
-            next_event += 1;
-            let before = plant.total_mass_kg();
-            match ev.action {
-                PayloadAction::Pick => {
-                    let side = 0.05f64;
-                    let i = ev
-                        .inertia_kg_m2
-                        .unwrap_or([ev.mass_kg * side * side / 6.0; 3]);
-                    let p = PayloadParams {
-                        mass_kg: ev.mass_kg,
-                        inertia_kg_m2: i,
-                    };
-                    plant
-                        .attach_payload(&p, &Vector3::zeros(), &Vector3::zeros())
-                        .map_err(|e| setup(format!("pick at {} s: {e}", ev.t_s)))?;
-                }
-                PayloadAction::Drop => {
-                    plant.release_payload();
-                }
-            }
-            events.push(MassEvent {
-                t_s: ev.t_s,
-                mass_before_kg: before,
-                mass_after_kg: plant.total_mass_kg(),
-            });
-        }
-
-        // Motive: a frame of the truth at its time of validity, delivered after the latency.
-        if t + 1e-9 >= next_frame_s {
-            next_frame_s += mocap_period;
-            let s = plant.state();
-            let m = &scenario.mocap;
-            let noise_p =
-                Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * m.pos_sigma_m;
-            let noise_a =
-                Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * m.att_sigma_rad;
-            let lost = m.drop_prob > 0.0 && rng.uniform() < m.drop_prob;
-            if lost {
-                frames_dropped += 1;
-            } else {
-                frames.push_back((
-                    t + m.latency_s,
-                    MocapSample {
-                        stamp: Stamp::from_secs_f64(t),
-                        pos_w_m: s.pos_w_m + noise_p,
-                        att_w_flu: s.att_bw * UnitQuaternion::from_scaled_axis(noise_a),
-                    },
-                ));
-            }
-        }
-
-        // The companion: one tick per frame that has arrived — the same `tick` that `fly`
-        // runs; the fast world stands in for the autopilot link (always alive, in the
-        // companion's mode) and a healthy servo bus.
-        while frames.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
-            let Some((_, sample)) = frames.pop_front() else {
-                break;
-            };
-            let now = Stamp::from_secs_f64(t);
-            let blackout = within(faults.mocap_blackout_s, sample.stamp.as_secs_f64());
-            if blackout {
-                frames_dropped += 1;
-            } else {
-                frames_rx += 1;
-            }
-            let sp = traj.sample(t).setpoint();
-            let s = plant.state();
-            let link_last = if within(faults.heartbeat_blackout_s, t) {
-                faults
-                    .heartbeat_blackout_s
-                    .map(|(a, _)| Stamp::from_secs_f64(a))
-            } else {
-                Some(now)
-            };
-            let inputs = TickInputs {
-                mocap: (!blackout).then_some(sample),
-                target: None,
-                autopilot: AutopilotInput {
-                    heartbeat_last: link_last,
-                    // The fast SITL has no attitude stream to find a hole in.
-                    stream_hole_s: None,
-                    state: Some(fast_autopilot_state(&s.att_bw, pilot)),
-                    in_companion_mode: !pilot,
-                },
-                arm: Some(ArmInput {
-                    present_rad: [s.eta_rad.x, s.eta_rad.y],
-                    present_vel_rad_s: [s.eta_rate_rad_s.x, s.eta_rate_rad_s.y],
-                    servo: servo_sample(now, faults, t),
-                }),
-                mission: MissionInput {
-                    reference: sp,
-                    arm_goal_rad: Some(scenario.arm.reference(t).0),
-                    engaged: true,
-                    payload_held: plant.payload().is_some(),
-                },
-                policy: None,
-                policy_obs: None,
-            };
-            let out = companion.tick(now, &inputs);
-            for e in &out.guard_events {
-                if let Some(name) = failsafe_name(e) {
-                    flag(&mut failsafes, name);
-                }
-            }
-            guard_events.extend(out.guard_events.iter().cloned());
-            other_events.extend(out.events.iter().filter(|e| e.source == "pilot").cloned());
-            if let Some(goal) = out.arm_goal_rad {
-                arm_goal = goal;
-            }
-            match out.command {
-                FlightCommand::Attitude(c) => {
-                    setpoints.push_back((
-                        t + scenario.autopilot.setpoint_latency_s,
-                        AttitudeTarget {
-                            att_w_flu: c.att_w_flu,
-                            thrust_norm: c.thrust_norm,
-                        },
-                    ));
-                    setpoints_tx += 1;
-                }
-                FlightCommand::Land => {
-                    if !landing {
-                        land_commanded_s = Some(t);
-                    }
-                    landing = true;
-                }
-                FlightCommand::Idle => {}
-            }
-            trace.push(sample_now(
-                &plant,
-                &traj,
-                scenario,
-                &target,
-                companion.controller(),
-                t,
-                last_joint_torque,
-            ));
-        }
-
-        while setpoints.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
-            if let Some((_, sp)) = setpoints.pop_front() {
-                target = sp;
-            }
-        }
-
-        let s = *plant.state();
-        if faults.pilot_takeover_s.is_some_and(|at| t >= at) && !landing {
-            if !pilot {
-                flag(&mut failsafes, "pilot_takeover");
-            }
-            pilot = true;
-            // The pilot flies level at hover thrust (an RC "altitude hold" in spirit).
-            target = autopilot_land(&plant, &params.rotors, g, 0.0);
-        }
-        if landing {
-            target = autopilot_land(&plant, &params.rotors, g, LAND_SPEED_M_S);
-        }
-        let gyro = Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian())
-            * scenario.autopilot.gyro_sigma_rad_s;
-        let meas = Measured {
-            att_w_flu: s.att_bw,
-            rate_b_rad_s: s.rate_b_rad_s + gyro,
-        };
-        let motors = match inner.step(&target, &meas, dt) {
-            Ok(c) => c.motor_rad_s,
-            Err(_) => {
-                flag(&mut failsafes, "autopilot_error");
-                s.motor_rad_s
-            }
-        };
-
-        let q = s.configuration();
-        // One evaluation of the dynamics blocks for both (the sweep of `osprey tune` flies
-        // hundreds of these runs; identical to mass_matrix + bias bit for bit).
-        let (m, b) = plant.model().mass_matrix_and_bias(&q, &s.nu(), g);
-        let rw = crate::plant::rotors::wrench(&params.rotors, &s.motor_rad_s);
-        let f_w = s.att_bw * Vector3::new(0.0, 0.0, rw.thrust_n);
-        let base_force = nalgebra::SVector::<f64, 6>::from_iterator(
-            f_w.iter().chain(rw.torque_b_nm.iter()).copied(),
-        );
-        let joint_torque_nm = servos.torques(
-            arm_goal,
-            &s.eta_rad,
-            &s.eta_rate_rad_s,
-            &m,
-            &b,
-            &base_force,
-            plant.contact() == crate::plant::Contact::Grounded,
-            dt,
-        );
-        last_joint_torque = joint_torque_nm;
-        let input = PlantInput {
-            motor_cmd_rad_s: motors,
-            joint_torque_nm,
-        };
-        if plant.step(&input, dt).is_err() {
-            crashed = true;
-            break;
-        }
-        let tilt = osprey::frames::tilt_rad(&plant.state().att_bw);
-        if tilt > 1.0 {
-            flag(&mut failsafes, "tilt_limit");
-        }
-        let touched_after_takeoff = plant
-            .last_touchdown()
-            .is_some_and(|td| td.time_s > scenario.takeoff.duration_s);
-        if landing && plant.contact() == crate::plant::Contact::Grounded {
-            // The autopilot landed and disarms: the flight ends here, not in a crash.
-            landed = true;
-            break;
-        }
-        if tilt > std::f64::consts::FRAC_PI_2 || touched_after_takeoff {
-            crashed = true;
-            break;
-        }
-    }
-    if inner.error_count() > 0 {
-        flag(&mut failsafes, "autopilot_error");
-    }
-
-    let card = score(
-        scenario,
-        companion.controller(),
-        opts,
-        path,
-        seed,
-        &trace,
-        &events,
-        score_from,
-        sim_s + dt,
-        wall.elapsed().as_secs_f64(),
-        (frames_rx, frames_dropped, setpoints_tx),
-        failsafes,
-        crashed,
+    let lp = ClosedLoop::new(
+        LoopSetup {
+            plant,
+            inner,
+            servos,
+            rotors: params.rotors.clone(),
+            mocap: scenario.mocap.clone(),
+            setpoint_latency_s: scenario.autopilot.setpoint_latency_s,
+            gyro_sigma_rad_s: scenario.autopilot.gyro_sigma_rad_s,
+            plant_rate_hz: scenario.plant_rate_hz,
+            rng: Rng::new(seed ^ 0x6f73_7072_6579),
+            target: AttitudeTarget {
+                att_w_flu: UnitQuaternion::identity(),
+                thrust_norm: 0.0,
+            },
+            arm_goal_rad: scenario.arm.reference(0.0).0,
+            pilot_takeover_s: opts.faults.pilot_takeover_s,
+        },
+        companion,
     );
-    Ok(Flight {
-        guard_events,
-        other_events,
-        land_commanded_s,
-        landed,
-        pilot_override: companion.pilot_override(),
-        card,
-        trace,
-        servo_saturated_steps: servos.saturated_steps(),
-        inner_updates: inner.update_count(),
-    })
+    Ok((lp, traj))
+}
+
+/// The scenario's payload events due at `t`: picks grab an object at rest at the end
+/// effector (an inelastic capture), drops let it go.
+fn payload_events(
+    scenario: &Scenario,
+    lp: &mut ClosedLoop,
+    t: f64,
+    next: &mut usize,
+    events: &mut Vec<MassEvent>,
+) -> Result<(), FastError> {
+    while let Some(ev) = scenario.payload.get(*next) {
+        if ev.t_s > t + 1e-9 {
+            break;
+        }
+        *next += 1;
+        let plant = lp.plant_mut();
+        let before = plant.total_mass_kg();
+        match ev.action {
+            PayloadAction::Pick => {
+                let side = 0.05f64;
+                let i = ev
+                    .inertia_kg_m2
+                    .unwrap_or([ev.mass_kg * side * side / 6.0; 3]);
+                let p = PayloadParams {
+                    mass_kg: ev.mass_kg,
+                    inertia_kg_m2: i,
+                };
+                plant
+                    .attach_payload(&p, &Vector3::zeros(), &Vector3::zeros())
+                    .map_err(|e| FastError::Setup {
+                        scenario: scenario.name.clone(),
+                        message: format!("pick at {} s: {e}", ev.t_s),
+                    })?;
+            }
+            PayloadAction::Drop => {
+                plant.release_payload();
+            }
+        }
+        events.push(MassEvent {
+            t_s: ev.t_s,
+            mass_before_kg: before,
+            mass_after_kg: plant.total_mass_kg(),
+        });
+    }
+    Ok(())
+}
+
+fn flag(f: &mut Vec<String>, what: &str) {
+    if !f.iter().any(|x| x == what) {
+        f.push(what.to_string());
+    }
+}
+
+/// The fast SITL's side of the loop: the scenario's mission, the injected faults, and the
+/// trace and guard events of every tick.
+struct FastWorld<'a> {
+    scenario: &'a Scenario,
+    faults: &'a Faults,
+    traj: Sequence,
+    trace: Vec<TraceSample>,
+    guard_events: Vec<osprey::runtime::guards::GuardEvent>,
+    other_events: Vec<osprey::log::Event>,
+    failsafes: Vec<String>,
+}
+
+impl World for FastWorld<'_> {
+    fn mission(&mut self, t_s: f64, _plant: &Plant) -> Mission {
+        Mission {
+            reference: self.traj.sample(t_s).setpoint(),
+            arm_goal_rad: Some(self.scenario.arm.reference(t_s).0),
+        }
+    }
+
+    fn perturb(&mut self, t_s: f64, inputs: &mut TickInputs) {
+        let f = self.faults;
+        if inputs
+            .mocap
+            .is_some_and(|m| within(f.mocap_blackout_s, m.stamp.as_secs_f64()))
+        {
+            inputs.mocap = None;
+        }
+        if within(f.heartbeat_blackout_s, t_s) {
+            inputs.autopilot.heartbeat_last =
+                f.heartbeat_blackout_s.map(|(a, _)| Stamp::from_secs_f64(a));
+        }
+        if let (Some((from, bits)), Some(arm)) = (f.servo_error_from_s, inputs.arm.as_mut()) {
+            if t_s >= from {
+                arm.servo.hardware_errors[0] = osprey::io::dynamixel::error::HardwareErrors(bits);
+            }
+        }
+    }
+
+    fn ticked(&mut self, t_s: f64, lp: &ClosedLoop, out: &TickOutputs) {
+        for e in &out.guard_events {
+            if let Some(name) = failsafe_name(e) {
+                flag(&mut self.failsafes, name);
+            }
+        }
+        self.guard_events.extend(out.guard_events.iter().cloned());
+        self.other_events
+            .extend(out.events.iter().filter(|e| e.source == "pilot").cloned());
+        self.trace.push(sample_now(
+            lp.plant(),
+            &self.traj,
+            self.scenario,
+            lp.target(),
+            lp.companion().controller(),
+            t_s,
+            lp.last_joint_torque_nm(),
+        ));
+    }
 }
 
 fn sample_now(
