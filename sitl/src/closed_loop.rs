@@ -318,7 +318,12 @@ impl ClosedLoop {
         let t = self.time_s();
         self.take_frame(t);
         // The companion: one tick per frame that has arrived.
-        while self.rig.frames.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
+        while self
+            .rig
+            .frames
+            .front()
+            .is_some_and(|(due, _)| *due <= t + 1e-9)
+        {
             let Some((_, sample)) = self.rig.frames.pop_front() else {
                 break;
             };

@@ -75,16 +75,6 @@ pub struct TrainArgs {
     pub checkpoints: Option<PathBuf>,
 }
 
-#[cfg(feature = "train")]
-fn observation_kind(s: &str) -> osprey::arm::observation::ObservationKind {
-    use osprey::arm::observation::ObservationKind;
-    match s {
-        "extended" => ObservationKind::Extended,
-        "extended-ik" => ObservationKind::ExtendedIk,
-        _ => ObservationKind::Paper,
-    }
-}
-
 /// The spec path for a model path (`x.onnx` → `x.json`).
 pub fn spec_path(onnx: &Path) -> PathBuf {
     onnx.with_extension("json")
@@ -178,69 +168,26 @@ fn train(_args: &TrainArgs) -> anyhow::Result<ExitCode> {
 
 #[cfg(feature = "train")]
 fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
-    use osprey::arm::PolicySpec;
-    use osprey::arm::onnx::export_mlp;
-    use osprey::arm::spec::{
-        ActionSpec, EvaluationSpec, FORMAT_VERSION, JointLimitsSpec, ObservationSpec, TensorSpec,
-        TrainingSpec, sha256_hex,
-    };
-    use osprey_sitl::train::env::ActionMode;
-    use osprey_sitl::train::trainer::{self, TrainConfig};
+    use osprey_sitl::train::export::{self, TrainOptions};
+    use osprey_sitl::train::trainer;
     use std::time::Instant;
 
     let wall = Instant::now();
-    let beta: Vec<f64> = args
-        .beta
-        .split(',')
-        .map(|s| s.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .context("--beta takes two numbers, e.g. -95,-50")?;
-    let [b1, b2] = beta[..] else {
-        anyhow::bail!("--beta takes two numbers, e.g. -95,-50");
+    let opts = TrainOptions {
+        episodes: args.episodes,
+        seed: args.seed,
+        out: args.out.clone(),
+        obs: args.obs.clone(),
+        beta: args.beta.clone(),
+        beta_setpoint: args.beta_setpoint,
+        action: args.action.clone(),
+        target_sampling: args.target_sampling.clone(),
+        select: args.select.clone(),
+        select_steps: args.select_steps,
+        checkpoints: args.checkpoints.clone(),
     };
-    let kind = observation_kind(&args.obs);
-    let mut cfg = TrainConfig::new(args.episodes, args.seed);
-    cfg.observation = kind;
-    cfg.env.beta = [b1, b2];
-    cfg.env.action = args
-        .action
-        .parse::<ActionMode>()
-        .map_err(|e| anyhow::anyhow!("--action {}: {e}", args.action))?;
-    cfg.env.beta_setpoint_per_rad = args.beta_setpoint;
-    cfg.env.target_sampling = args
-        .target_sampling
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--target-sampling {}: {e}", args.target_sampling))?;
-    cfg.checkpoint_dir = args.checkpoints.clone();
-    cfg.select = args
-        .select
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--select {}: {e}", args.select))?;
-    cfg.eval_steps = args.select_steps.max(1);
-    let mut command = format!(
-        "osprey train --episodes {} --seed {} --out {} --obs {} --beta {},{}",
-        args.episodes,
-        args.seed,
-        args.out.display(),
-        args.obs,
-        b1,
-        b2
-    );
-    if args.beta_setpoint != 0.0 {
-        command.push_str(&format!(" --beta-setpoint {}", args.beta_setpoint));
-    }
-    if cfg.env.target_sampling != osprey_sitl::train::env::TargetSampling::Joint {
-        command.push_str(&format!(
-            " --target-sampling {}",
-            cfg.env.target_sampling.name()
-        ));
-    }
-    command.push_str(&format!(
-        " --action {} --select {} --select-steps {}",
-        cfg.env.action.name(),
-        args.select,
-        cfg.eval_steps
-    ));
+    let cfg = opts.config()?;
+    let command = opts.command(&cfg);
     eprintln!("{command}");
     let bar = indicatif::ProgressBar::new(args.episodes as u64);
     bar.set_style(
@@ -279,64 +226,19 @@ fn train(args: &TrainArgs) -> anyhow::Result<ExitCode> {
         args.episodes, trained.env_steps, trained.agent.updates, train_wall_s, trained.best_episode
     );
 
-    let layers = trainer::actor_layers(&trained.agent)?;
-    let (input, output) = ("obs", "action");
-    let bytes = export_mlp(input, output, &layers)?;
+    let export::Exported { onnx, mut spec } =
+        export::export(&cfg, &trained, command, train_wall_s)?;
     if let Some(dir) = args.out.parent() {
         if !dir.as_os_str().is_empty() {
             std::fs::create_dir_all(dir)?;
         }
     }
-    std::fs::write(&args.out, &bytes).with_context(|| format!("writing {}", args.out.display()))?;
-    let limits = JointLimitsSpec {
-        min_rad: [cfg.env.joint1_rad[0], cfg.env.joint2_rad[0]],
-        max_rad: [cfg.env.joint1_rad[1], cfg.env.joint2_rad[1]],
-    };
-    let scaling = trainer::scaling(kind);
-    let mut spec = PolicySpec {
-        format_version: FORMAT_VERSION,
-        input: TensorSpec {
-            name: input.into(),
-            shape: vec![-1, kind.len() as i64],
-        },
-        output: TensorSpec {
-            name: output.into(),
-            shape: vec![-1, 2],
-        },
-        observation: ObservationSpec {
-            kind,
-            offset: scaling.offset,
-            scale: scaling.scale,
-        },
-        action: ActionSpec {
-            mode: cfg.env.action,
-            period_s: cfg.env.control_period_s,
-            ..ActionSpec::spanning(&limits)
-        },
-        joint_limits: limits,
-        training: TrainingSpec {
-            command,
-            seed: args.seed,
-            episodes: args.episodes as u32,
-            wall_s: train_wall_s,
-            git_rev: osprey::GIT_REV.to_string(),
-        },
-        onnx_sha256: sha256_hex(&bytes),
-        evaluation: None,
-    };
+    std::fs::write(&args.out, &onnx).with_context(|| format!("writing {}", args.out.display()))?;
     let json = spec_path(&args.out);
     std::fs::write(&json, spec.to_json())?;
     // The acceptance evaluation, on the exported model through ONNX Runtime.
     let r = evaluate_model(&args.out, eval::EVAL_TARGETS, None)?;
-    spec.evaluation = Some(EvaluationSpec {
-        ee_err_median_m: r.ee_err_median_m,
-        ee_err_p95_m: r.ee_err_p95_m,
-        pitch_rms_rad: r.pitch_rms_rad,
-        baseline_pitch_rms_rad: r.baseline_pitch_rms_rad,
-        ratio: r.ratio,
-        eval_seed: r.eval_seed,
-        n_targets: r.n_targets as u32,
-    });
+    spec.evaluation = Some(export::evaluation_spec(&r));
     std::fs::write(&json, spec.to_json())?;
     print_report(&r, false)?;
     eprintln!(

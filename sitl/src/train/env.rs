@@ -1,10 +1,11 @@
 //! The DDPG training environment (paper Sec. III-A, IV-A): the quadrotor hovering at
-//! ζd = [0.5, 0, 1] m under the companion's adaptive/robust position law (eqs. 20, 23, 27, 30,
-//! `osprey::control::PositionLaw`, fed by the mocap estimator as in flight), the emulated
-//! autopilot inner loop ([`crate::inner`]) and the coupled plant ([`crate::plant`], eqs. 2–3);
-//! the arm moves through the XH430 servo model of the fast SITL ([`crate::fast::servo`]:
-//! profile generator + position loop + torque limits). This is [`crate::fast::run`]'s loop,
-//! cut into control periods so an agent can act between them.
+//! ζd = [0.5, 0, 1] m under the companion's own tick (`osprey::runtime::tick::Companion`:
+//! mocap estimator, the adaptive/robust position law of eqs. 20, 23, 27, 30, guards), the
+//! emulated autopilot inner loop ([`crate::inner`]) and the coupled plant ([`crate::plant`],
+//! eqs. 2–3); the arm moves through the XH430 servo model of the fast SITL
+//! ([`crate::fast::servo`]: profile generator + position loop + torque limits). The loop is
+//! the fast SITL's ([`crate::closed_loop`]), cut into control periods so an agent can act
+//! between them; a LAND the companion decides ends the episode as a crash does.
 //!
 //! * **Step.** Every `control_period_s` (50 ms: V-REP's default simulation step, the paper's
 //!   training platform) the agent gives an action in [−1, 1]²; the environment turns it into
@@ -22,32 +23,31 @@
 //! * **Reset without take-off.** The vehicle is put in the air at ζd, level, and flown for
 //!   `warmup_s` (the paper hovers 160 s before training the arm) with the arm hanging until
 //!   the mass estimate and the inner loop's integrators have settled; that state is kept and
-//!   every reset starts from a copy of it (with fresh noise). A random start pose or a payload
+//!   every reset starts from a copy of it (with fresh noise: [`ClosedLoop::fork`], which
+//!   replays the warm-up's ticks into a new companion). A random start pose or a payload
 //!   adds `settle_s` of hover with the servos holding it.
 //!
 //! Everything random (targets, noise, payload, start pose) comes from the seed: the same seed
 //! gives the same episodes, bit for bit.
 
-use std::collections::VecDeque;
-
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use osprey::arm::observation::{ArmState, Observation, ObservationError, ObservationKind};
 use osprey::arm::{ArmGeometry, JointAngles, JointLimits};
 use osprey::config::Config;
-use osprey::control::position::{PositionLaw, PositionSetpoint};
-use osprey::estimate::{Estimate, EstimatorConfig, MocapEstimator, MocapSample};
-use osprey::time::Stamp;
+use osprey::control::position::PositionSetpoint;
+use osprey::control::registry;
 
+use super::targets::lerp;
+pub use super::targets::{TargetSampling, ik_setpoint, sample_target, sample_training_target};
+use crate::closed_loop::{ClosedLoop, LoopSetup, Mission, World};
 use crate::fast::scenario::{
     ArmSpec, AutopilotSpec, FigureSpec, MocapSpec, Scenario, ScoreSpec, TakeoffSpec,
 };
 use crate::fast::servo::ArmServos;
 use crate::fast::{GainSet, companion_config};
-use crate::inner::{AttitudeTarget, InnerConfig, InnerLoop, Measured, locked_arm_inertia};
+use crate::inner::{AttitudeTarget, InnerConfig, InnerLoop, locked_arm_inertia};
 use crate::motive::rng::Rng;
-use crate::plant::{
-    EnvironmentParams, PayloadParams, Plant, PlantInput, PlantState, euler_zxy, rotors,
-};
+use crate::plant::{EnvironmentParams, PayloadParams, Plant, PlantState, euler_zxy, rotors};
 
 /// The paper's hover point for training, world frame, m (Sec. IV-A).
 pub const HOVER_W_M: [f64; 3] = [0.5, 0.0, 1.0];
@@ -68,54 +68,6 @@ pub enum StartPose {
     Hanging,
     /// A random reachable pose (as targets are drawn), settled for `settle_s` first.
     Random,
-}
-
-/// How training draws an episode's target. The evaluation always draws with
-/// [`sample_target`] (joint-uniform), so figures stay comparable across training choices.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(tag = "kind", rename_all = "kebab-case")]
-pub enum TargetSampling {
-    /// [`sample_target`]: joint angles uniform within the limits.
-    #[default]
-    Joint,
-    /// With probability `prob`, a target needing the elbow folded by at least `min_rad`
-    /// (|η₂| uniform in [min_rad, the elbow limit]); otherwise as [`TargetSampling::Joint`].
-    /// The folded near-shoulder targets are where the extended policy's tail was.
-    #[serde(rename_all = "snake_case")]
-    Folded { prob: f64, min_rad: f64 },
-}
-
-impl TargetSampling {
-    pub fn name(&self) -> String {
-        match self {
-            TargetSampling::Joint => "joint".into(),
-            TargetSampling::Folded { prob, min_rad } => format!("folded:{prob}:{min_rad}"),
-        }
-    }
-}
-
-impl std::str::FromStr for TargetSampling {
-    type Err = String;
-    /// `joint` or `folded:PROB:MIN_RAD`.
-    fn from_str(s: &str) -> Result<Self, String> {
-        if s == "joint" {
-            return Ok(TargetSampling::Joint);
-        }
-        if let Some(rest) = s.strip_prefix("folded:") {
-            let mut it = rest.split(':').map(str::parse::<f64>);
-            if let (Some(Ok(prob)), Some(Ok(min_rad)), None) = (it.next(), it.next(), it.next()) {
-                if (0.0..=1.0).contains(&prob) && min_rad.is_finite() && min_rad >= 0.0 {
-                    return Ok(TargetSampling::Folded { prob, min_rad });
-                }
-            }
-            return Err(format!(
-                "`{s}`: folded:PROB:MIN_RAD takes a probability in [0, 1] and an angle ≥ 0 rad"
-            ));
-        }
-        Err(format!(
-            "unknown target sampling `{s}` (joint, folded:PROB:MIN_RAD)"
-        ))
-    }
 }
 
 /// Everything that defines the environment (recorded in the model's JSON).
@@ -366,106 +318,34 @@ pub fn reward_eq16(beta: [f64; 2], ee_err_m: f64, pitch_rad: f64) -> f64 {
     beta[0] * ee_err_m + beta[1] * pitch_rad.abs()
 }
 
-/// A random reachable target: joint angles uniform within the limits, kept if the elbow is
-/// not above the shoulder, the end effector is at most `target_max_z_m` high and at least
-/// `target_min_reach_m` away from it (below the frame, clear of the rotors). Returns the
-/// target (x_ed, z_ed) and the joint angles that reach it.
-pub fn sample_target(cfg: &EnvConfig, geom: &ArmGeometry, rng: &mut Rng) -> ([f64; 2], [f64; 2]) {
-    loop {
-        let q = [
-            lerp(cfg.joint1_rad, rng.uniform()),
-            lerp(cfg.joint2_rad, rng.uniform()),
-        ];
-        let p = geom.forward(JointAngles::new(q[0], q[1]));
-        let r = p.ee_xz_m[0].hypot(p.ee_xz_m[1]);
-        if p.elbow_xz_m[1] <= 0.0
-            && p.ee_xz_m[1] <= cfg.target_max_z_m
-            && r >= cfg.target_min_reach_m
-        {
-            return (p.ee_xz_m, q);
-        }
-    }
-}
-
-/// A training target as `cfg.target_sampling` says (the evaluation uses [`sample_target`]).
-pub fn sample_training_target(
-    cfg: &EnvConfig,
-    geom: &ArmGeometry,
-    rng: &mut Rng,
-) -> ([f64; 2], [f64; 2]) {
-    let TargetSampling::Folded { prob, min_rad } = cfg.target_sampling else {
-        return sample_target(cfg, geom, rng);
-    };
-    if rng.uniform() >= prob {
-        return sample_target(cfg, geom, rng);
-    }
-    loop {
-        let q1 = lerp(cfg.joint1_rad, rng.uniform());
-        let mag = lerp(
-            [min_rad, cfg.joint2_rad[1].max(-cfg.joint2_rad[0])],
-            rng.uniform(),
-        );
-        let q2 = if rng.uniform() < 0.5 { mag } else { -mag };
-        let q = [q1, q2];
-        if cfg.clamp_joints(q) != q {
-            continue;
-        }
-        let p = geom.forward(JointAngles::new(q[0], q[1]));
-        let r = p.ee_xz_m[0].hypot(p.ee_xz_m[1]);
-        if p.elbow_xz_m[1] <= 0.0
-            && p.ee_xz_m[1] <= cfg.target_max_z_m
-            && r >= cfg.target_min_reach_m
-        {
-            return (p.ee_xz_m, q);
-        }
-    }
-}
-
-fn lerp(r: [f64; 2], u: f64) -> f64 {
-    r[0] + u * (r[1] - r[0])
-}
-
-/// The IK solution the baseline sends: of the two elbow branches, the one inside the joint
-/// limits closest to the current joint angles (`ArmGeometry::inverse_nearest`, the function
-/// the `extended-ik` observation uses too).
-pub fn ik_setpoint(
-    cfg: &EnvConfig,
-    geom: &ArmGeometry,
-    target_xz_m: [f64; 2],
-    current_rad: [f64; 2],
-) -> Option<[f64; 2]> {
-    geom.inverse_nearest(target_xz_m, current_rad, &cfg.joint_limits())
-        .map(JointAngles::to_array)
-}
-
-/// The closed loop of [`crate::fast::run`] (mocap → estimator → position law → autopilot →
-/// plant, servos on the arm) as a value that can be copied: the settled hover is kept as one.
-#[derive(Debug, Clone)]
-struct HoverSim {
-    plant: Plant,
-    inner: InnerLoop,
-    servos: ArmServos,
-    est: MocapEstimator,
-    law: PositionLaw,
-    rng: Rng,
-    frames: VecDeque<(f64, MocapSample)>,
-    setpoints: VecDeque<(f64, AttitudeTarget)>,
-    target: AttitudeTarget,
-    last_est: Option<Estimate>,
+/// The training world: the hover at ζd, the arm going where the agent says.
+#[derive(Debug, Clone, Copy)]
+struct HoverWorld {
     sp: PositionSetpoint,
-    /// Plant steps taken; time = k · dt (no drift from summing).
-    k: u64,
-    next_frame_k: u64,
-    last_ctrl_s: Option<f64>,
-    dt_s: f64,
-    frame_every: u64,
-    mocap: MocapSpec,
-    autopilot: AutopilotSpec,
+    goal_rad: [f64; 2],
+}
+
+impl World for HoverWorld {
+    fn mission(&mut self, _t_s: f64, _plant: &Plant) -> Mission {
+        Mission {
+            reference: self.sp,
+            arm_goal_rad: Some(self.goal_rad),
+        }
+    }
+}
+
+/// The fast SITL's closed loop ([`crate::closed_loop`]: mocap → `Companion::tick` →
+/// autopilot → plant, servos on the arm) hovering at ζd; it records its ticks so that the
+/// settled hover can be forked for every episode.
+#[derive(Debug)]
+struct HoverSim {
+    lp: ClosedLoop,
+    world: HoverWorld,
     crashed: bool,
 }
 
 impl HoverSim {
-    fn new(cfg: &EnvConfig) -> Result<Self, EnvError> {
+    fn new(cfg: &EnvConfig, rng: Rng) -> Result<Self, EnvError> {
         let setup = |e: String| EnvError::Setup(e);
         let scenario = hover_scenario(cfg);
         let params = scenario
@@ -494,150 +374,75 @@ impl HoverSim {
             cfg.profile_velocity_rad_s,
             cfg.profile_accel_rad_s2,
         );
-        let est =
-            MocapEstimator::new(EstimatorConfig::default()).map_err(|e| setup(e.to_string()))?;
-        let law = PositionLaw::new(&companion.position).map_err(|e| setup(e.to_string()))?;
-        let dt_s = 1.0 / scenario.plant_rate_hz;
-        let frame_every = (1.0 / (cfg.mocap.rate_hz * dt_s)).round().max(1.0) as u64;
         let thrust_norm = inner.thrust_model().normalised(params.total_mass_kg() * g);
-        Ok(Self {
-            plant,
-            inner,
-            servos,
-            est,
-            law,
-            rng: Rng::new(0),
-            frames: VecDeque::new(),
-            setpoints: VecDeque::new(),
-            target: AttitudeTarget {
-                att_w_flu: UnitQuaternion::identity(),
-                thrust_norm,
+        let hang = [eta0.x, eta0.y];
+        let lp = ClosedLoop::recording(
+            LoopSetup {
+                plant,
+                inner,
+                servos,
+                rotors: params.rotors.clone(),
+                mocap: cfg.mocap.clone(),
+                setpoint_latency_s: cfg.autopilot.setpoint_latency_s,
+                gyro_sigma_rad_s: cfg.autopilot.gyro_sigma_rad_s,
+                plant_rate_hz: scenario.plant_rate_hz,
+                rng,
+                target: AttitudeTarget {
+                    att_w_flu: UnitQuaternion::identity(),
+                    thrust_norm,
+                },
+                arm_goal_rad: hang,
+                pilot_takeover_s: None,
             },
-            last_est: None,
-            sp: PositionSetpoint::hold(hover, 0.0),
-            k: 0,
-            next_frame_k: 0,
-            last_ctrl_s: None,
-            dt_s,
-            frame_every,
-            mocap: cfg.mocap.clone(),
-            autopilot: cfg.autopilot.clone(),
+            &companion,
+            registry::PRIMARY,
+        )
+        .map_err(|e| setup(e.to_string()))?;
+        Ok(Self {
+            lp,
+            world: HoverWorld {
+                sp: PositionSetpoint::hold(hover, 0.0),
+                goal_rad: hang,
+            },
             crashed: false,
         })
     }
 
-    fn time_s(&self) -> f64 {
-        self.k as f64 * self.dt_s
+    /// A copy to fly an episode in (the companion replayed, [`ClosedLoop::fork`]).
+    fn fork(&self) -> Result<Self, EnvError> {
+        Ok(Self {
+            lp: self.lp.fork().map_err(|e| EnvError::Setup(e.to_string()))?,
+            world: self.world,
+            crashed: self.crashed,
+        })
     }
 
-    /// Run for `duration_s` with the servos going to `goal_rad`; accumulate the truth's pitch.
+    fn time_s(&self) -> f64 {
+        self.lp.time_s()
+    }
+
+    fn plant(&self) -> &Plant {
+        self.lp.plant()
+    }
+
+    /// Run for `duration_s` with the servos sent to `goal_rad` now (and the companion's arm
+    /// goal with them); accumulate the truth's pitch. A companion LAND ends the episode as a
+    /// crash does.
     fn advance(&mut self, goal_rad: [f64; 2], duration_s: f64, truth: &mut StepTruth) {
-        let n = (duration_s / self.dt_s).round() as u64;
-        let g = self.plant.env().gravity_m_s2;
+        let n = (duration_s / self.lp.dt_s()).round() as u64;
+        self.world.goal_rad = goal_rad;
+        self.lp.set_arm_goal(goal_rad);
         for _ in 0..n {
             if self.crashed {
                 truth.crashed = true;
                 return;
             }
-            let t = self.time_s();
-            if self.k >= self.next_frame_k {
-                self.next_frame_k += self.frame_every;
-                let s = self.plant.state();
-                let m = &self.mocap;
-                let rng = &mut self.rng;
-                let noise_p =
-                    Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * m.pos_sigma_m;
-                let noise_a =
-                    Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * m.att_sigma_rad;
-                let lost = m.drop_prob > 0.0 && rng.uniform() < m.drop_prob;
-                if !lost {
-                    self.frames.push_back((
-                        t + m.latency_s,
-                        MocapSample {
-                            stamp: Stamp::from_secs_f64(t),
-                            pos_w_m: s.pos_w_m + noise_p,
-                            att_w_flu: s.att_bw * UnitQuaternion::from_scaled_axis(noise_a),
-                        },
-                    ));
-                }
-            }
-            while self.frames.front().is_some_and(|(due, _)| *due <= t + 1e-9) {
-                let Some((_, sample)) = self.frames.pop_front() else {
-                    break;
-                };
-                // A refused sample is skipped, as the companion does (and counts it).
-                let _ = self.est.push(&sample);
-                let Ok(e) = self.est.estimate_at(Stamp::from_secs_f64(t)) else {
-                    continue;
-                };
-                self.last_est = Some(e);
-                let period = 1.0 / self.mocap.rate_hz;
-                let dt_c = self.last_ctrl_s.map_or(period, |l| (t - l).max(1e-4));
-                self.last_ctrl_s = Some(t);
-                if let Ok(out) =
-                    self.law
-                        .update(&e.state, &self.sp, dt_c.min(osprey::control::MAX_DT_S))
-                {
-                    self.setpoints.push_back((
-                        t + self.autopilot.setpoint_latency_s,
-                        AttitudeTarget {
-                            att_w_flu: out.att_w_flu,
-                            thrust_norm: out.thrust_norm,
-                        },
-                    ));
-                }
-            }
-            while self
-                .setpoints
-                .front()
-                .is_some_and(|(due, _)| *due <= t + 1e-9)
-            {
-                if let Some((_, sp)) = self.setpoints.pop_front() {
-                    self.target = sp;
-                }
-            }
-            let s = *self.plant.state();
-            let rng = &mut self.rng;
-            let gyro = Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian())
-                * self.autopilot.gyro_sigma_rad_s;
-            let meas = Measured {
-                att_w_flu: s.att_bw,
-                rate_b_rad_s: s.rate_b_rad_s + gyro,
-            };
-            let motors = match self.inner.step(&self.target, &meas, self.dt_s) {
-                Ok(c) => c.motor_rad_s,
-                Err(_) => s.motor_rad_s,
-            };
-            let params = self.plant.params();
-            let q = s.configuration();
-            let m = self.plant.model().mass_matrix(&q);
-            let b = self.plant.model().bias(&q, &s.nu(), g);
-            let rw = rotors::wrench(&params.rotors, &s.motor_rad_s);
-            let f_w = s.att_bw * Vector3::new(0.0, 0.0, rw.thrust_n);
-            let base_force = nalgebra::SVector::<f64, 6>::from_iterator(
-                f_w.iter().chain(rw.torque_b_nm.iter()).copied(),
-            );
-            let joint_torque_nm = self.servos.torques(
-                goal_rad,
-                &s.eta_rad,
-                &s.eta_rate_rad_s,
-                &m,
-                &b,
-                &base_force,
-                false,
-                self.dt_s,
-            );
-            let input = PlantInput {
-                motor_cmd_rad_s: motors,
-                joint_torque_nm,
-            };
-            self.k += 1;
-            if self.plant.step(&input, self.dt_s).is_err() {
+            if self.lp.step(&mut self.world).plant_error.is_some() {
                 self.crashed = true;
                 truth.crashed = true;
                 return;
             }
-            let st = self.plant.state();
+            let st = self.lp.plant().state();
             let pitch = euler_zxy(&st.att_bw).pitch_rad;
             truth.pitch_sq_sum += pitch * pitch;
             truth.samples += 1;
@@ -645,7 +450,7 @@ impl HoverSim {
             truth.pitch_rad = pitch;
             let tilt = osprey::frames::tilt_rad(&st.att_bw);
             let low = st.pos_w_m.z < 0.3;
-            if tilt > 1.0 || low || !st.pos_w_m.iter().all(|x| x.is_finite()) {
+            if tilt > 1.0 || low || !st.pos_w_m.iter().all(|x| x.is_finite()) || self.lp.landing() {
                 self.crashed = true;
                 truth.crashed = true;
                 return;
@@ -655,22 +460,21 @@ impl HoverSim {
 
     /// Move the arm to `eta_rad` at rest (a new start pose) with the servos holding it.
     fn place_arm(&mut self, eta_rad: [f64; 2]) -> Result<(), EnvError> {
-        let mut s = *self.plant.state();
+        let mut s = *self.lp.plant().state();
         s.eta_rad = Vector2::from(eta_rad);
         s.eta_rate_rad_s = Vector2::zeros();
-        self.plant
+        self.lp
+            .plant_mut()
             .set_state(s)
             .map_err(|e| EnvError::Setup(e.to_string()))?;
-        self.servos = ArmServos::new(eta_rad, self.servos_velocity(), self.servos_accel());
+        let sv = self.lp.servos();
+        let servos = ArmServos::new(
+            eta_rad,
+            sv.profile_velocity_rad_s(),
+            sv.profile_accel_rad_s2(),
+        );
+        self.lp.set_servos(servos);
         Ok(())
-    }
-
-    fn servos_velocity(&self) -> f64 {
-        self.servos.profile_velocity_rad_s()
-    }
-
-    fn servos_accel(&self) -> f64 {
-        self.servos.profile_accel_rad_s2()
     }
 }
 
@@ -712,7 +516,7 @@ fn hover_scenario(cfg: &EnvConfig) -> Scenario {
 }
 
 /// The environment.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct ArmEnv {
     cfg: EnvConfig,
     geom: ArmGeometry,
@@ -729,12 +533,11 @@ impl ArmEnv {
     /// Build the environment and fly the warm-up hover once (`warmup_s`).
     pub fn new(cfg: EnvConfig, seed: u64) -> Result<Self, EnvError> {
         cfg.validate()?;
-        let mut settled = HoverSim::new(&cfg)?;
-        settled.rng = Rng::new(seed ^ 0x7761_726d_7570);
+        let mut settled = HoverSim::new(&cfg, Rng::new(seed ^ 0x7761_726d_7570))?;
         let mut truth = StepTruth::default();
         let hang = [
-            settled.plant.state().eta_rad.x,
-            settled.plant.state().eta_rad.y,
+            settled.plant().state().eta_rad.x,
+            settled.plant().state().eta_rad.y,
         ];
         settled.advance(hang, cfg.warmup_s, &mut truth);
         if truth.crashed {
@@ -742,10 +545,10 @@ impl ArmEnv {
                 "the vehicle crashed during the warm-up hover".into(),
             ));
         }
-        let p = settled.plant.params();
+        let p = settled.plant().params();
         let geom = ArmGeometry::new(p.arm.link1.length_m, p.arm.link2.length_m);
         Ok(Self {
-            sim: settled.clone(),
+            sim: settled.fork()?,
             settled,
             geom,
             rng: Rng::new(seed),
@@ -783,8 +586,8 @@ impl ArmEnv {
 
     /// Start an episode toward a given target.
     pub fn reset_to(&mut self, target_xz_m: [f64; 2]) -> Result<ArmObservation, EnvError> {
-        self.sim = self.settled.clone();
-        self.sim.rng = Rng::new(self.rng.next_u64());
+        self.sim = self.settled.fork()?;
+        self.sim.lp.set_rng(Rng::new(self.rng.next_u64()));
         self.episodes += 1;
         let mut settle = false;
         if self.cfg.start == StartPose::Random {
@@ -801,13 +604,14 @@ impl ArmEnv {
                     inertia_kg_m2: [mass_kg * side * side / 6.0; 3],
                 };
                 self.sim
-                    .plant
+                    .lp
+                    .plant_mut()
                     .attach_payload(&p, &Vector3::zeros(), &Vector3::zeros())
                     .map_err(|e| EnvError::Setup(e.to_string()))?;
                 settle = true;
             }
         }
-        let s = self.sim.plant.state().eta_rad;
+        let s = self.sim.plant().state().eta_rad;
         self.setpoint_rad = [s.x, s.y];
         if settle {
             let mut truth = StepTruth::default();
@@ -897,7 +701,7 @@ impl ArmEnv {
         let mut truth = StepTruth::default();
         self.sim.advance(q, self.cfg.control_period_s, &mut truth);
         self.steps += 1;
-        let s = self.sim.plant.state();
+        let s = self.sim.plant().state();
         let ee = self
             .geom
             .forward(JointAngles::new(s.eta_rad.x, s.eta_rad.y))
@@ -923,8 +727,8 @@ impl ArmEnv {
 
     /// The observation now.
     pub fn observe(&self) -> ArmObservation {
-        let s = self.sim.plant.state();
-        let (pitch, rate) = match &self.sim.last_est {
+        let s = self.sim.plant().state();
+        let (pitch, rate) = match &self.sim.lp.estimate() {
             Some(e) => (
                 euler_zxy(&e.state.att_w_flu).pitch_rad,
                 e.state.rate_b_rad_s.y,
@@ -949,7 +753,7 @@ impl ArmEnv {
 
     /// The truth's joint angles now (for tests and the evaluation).
     pub fn joint_angles_rad(&self) -> [f64; 2] {
-        let s = self.sim.plant.state().eta_rad;
+        let s = self.sim.plant().state().eta_rad;
         [s.x, s.y]
     }
 
@@ -961,14 +765,19 @@ impl ArmEnv {
     /// The settled hover's mass estimate, kg, and the plant's true mass (a sanity check).
     pub fn mass_estimate_kg(&self) -> (f64, f64) {
         (
-            self.sim.law.mass_estimate_kg(),
-            self.sim.plant.total_mass_kg(),
+            self.sim
+                .lp
+                .companion()
+                .controller()
+                .mass_estimate_kg()
+                .unwrap_or(f64::NAN),
+            self.sim.plant().total_mass_kg(),
         )
     }
 
     /// The vehicle's position now (world, m).
     pub fn position_w_m(&self) -> [f64; 3] {
-        let p = self.sim.plant.state().pos_w_m;
+        let p = self.sim.plant().state().pos_w_m;
         [p.x, p.y, p.z]
     }
 }
@@ -991,6 +800,32 @@ mod tests {
             episode_steps: 30,
             ..EnvConfig::default()
         }
+    }
+
+    #[test]
+    fn given_a_fork_when_both_fly_on_then_they_agree_bit_for_bit() {
+        // The companion is rebuilt and replayed, not copied: the fork must still be the same
+        // loop, or episodes would not start from the settled hover.
+        let cfg = quick();
+        let mut a = HoverSim::new(&cfg, Rng::new(5)).unwrap();
+        let hang = [ARM_DOWN, 0.0];
+        a.advance(hang, 2.0, &mut StepTruth::default());
+        let mut b = a.fork().unwrap();
+        let (mut ta, mut tb) = (StepTruth::default(), StepTruth::default());
+        for goal in [[ARM_DOWN + 0.4, 0.3], [ARM_DOWN - 0.2, -0.5]] {
+            a.advance(goal, 0.5, &mut ta);
+            b.advance(goal, 0.5, &mut tb);
+        }
+        assert_eq!(ta, tb);
+        assert_eq!(a.plant().state(), b.plant().state());
+        assert_eq!(a.lp.estimate(), b.lp.estimate());
+        assert_eq!(a.lp.target(), b.lp.target());
+        assert_eq!(a.lp.counts(), b.lp.counts());
+        let m = |h: &HoverSim| h.lp.companion().controller().mass_estimate_kg();
+        assert_eq!(m(&a), m(&b));
+        assert_eq!(a.lp.companion().counters(), b.lp.companion().counters());
+        // A fork does not record: it cannot be forked in turn.
+        assert!(b.fork().is_err());
     }
 
     #[test]
