@@ -1,4 +1,5 @@
 use super::*;
+use osprey::config::PositionConfig;
 
 fn centre() -> Centre {
     Centre::new(1.34, &PositionConfig::default(), "test")
