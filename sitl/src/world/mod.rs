@@ -86,13 +86,20 @@
 //! companion that does its commands and servo writes for a frame before it sends that
 //! frame's SET_ATTITUDE_TARGET is deterministic (`sitl/tests/it/world_lockstep.rs` checks this,
 //! and finds two runs bit-identical).
+//!
+//! # Where it lives
+//!
+//! This file holds the API's types and the world's state; `spawn.rs` builds the world,
+//! `step.rs` advances it one mocap period at a time, `autopilot.rs` puts the emulated
+//! autopilot and real firmware behind one interface, and `faults.rs` is the fault schedule.
 
 mod autopilot;
 pub mod faults;
+mod spawn;
+mod step;
 
 use std::collections::VecDeque;
-use std::net::{Ipv4Addr, SocketAddr};
-use std::os::fd::AsRawFd;
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -100,18 +107,16 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
-use osprey::config::{ArmConfig, MocapConfig, MocapTransport, UpAxis};
+use osprey::config::{ArmConfig, MocapConfig, UpAxis};
 use osprey::io::natnet::NatNetVersion;
 
-use crate::coupling::{CouplingError, ServoJoints, lock};
+use crate::coupling::{CouplingError, lock};
 use crate::fast::Scenario;
-use crate::fast::scenario::PayloadAction;
-use crate::fc::plant_vehicle::{PlantVehicle, PlantVehicleConfig, PlantVehicleError};
-use crate::fc::{AdvanceError, Failsafe, FcConfig, FlightController, Personality};
-use crate::motive::{Body, MotiveConfig, MotiveServer, ObjectBody, PlantBodies, SourcePose};
-use crate::motive::{MotiveStats, Transport};
-use crate::plant::{Contact, EnvironmentParams, PayloadParams, Plant, PlantState};
-use crate::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics, PtyError};
+use crate::fc::plant_vehicle::{PlantVehicle, PlantVehicleError};
+use crate::fc::{AdvanceError, Failsafe, FlightController, Personality};
+use crate::motive::{MotiveServer, MotiveStats, PlantBodies, SourcePose};
+use crate::plant::{Contact, PayloadParams, Plant, PlantState};
+use crate::servo::{EmulatedBus, JointMount, PtyError};
 use autopilot::Autopilot;
 use faults::{FaultSchedule, FaultState};
 
@@ -384,240 +389,6 @@ impl std::fmt::Debug for SimWorld {
 }
 
 impl SimWorld {
-    pub fn spawn(cfg: WorldConfig) -> Result<Self, WorldError> {
-        let sc = cfg.scenario;
-        let fault_schedule = cfg.faults;
-        let vehicle_body = cfg.vehicle_body.clone();
-        let seed = cfg.seed.unwrap_or(sc.seed);
-        // The seed's draws of the scenario's [randomize] table: the world flown (the
-        // companion is built from the nominal scenario and is told none of it).
-        let (drawn, _) = sc.for_seed(seed)?;
-        let sc = &drawn;
-        let mut params = sc.plant_params()?;
-        if let Some(m) = cfg.quad_mass_kg {
-            params.quad.mass_kg = m;
-            params
-                .validate()
-                .map_err(|e| WorldError::Setup(format!("quad_mass_kg = {m}: {e}")))?;
-        }
-        let env = EnvironmentParams {
-            wind: sc.wind.clone(),
-            ..EnvironmentParams::default()
-        };
-        let mut plant = Plant::new(params, env)?;
-        let eta0 = plant.state().eta_rad;
-
-        // The servo bus on a pty, driving the plant's joints.
-        let servo = EmulatedBus::spawn(EmulatorConfig {
-            mounts: cfg.servo_mounts.to_vec(),
-            initial_joint_rad: vec![eta0[0], eta0[1]],
-            physics: Physics::External,
-            baud: cfg.servo_baud,
-        })?;
-        let joints = ServoJoints::new(servo.shared())?;
-
-        // The autopilot flying the plant on the simulated clock.
-        let mut vcfg = PlantVehicleConfig::for_plant(&plant);
-        // After the mixer's config is taken: the autopilot is not told of a thrust loss.
-        plant.set_rotor_thrust_loss(sc.plant.thrust_loss);
-        vcfg.inner.path = sc.autopilot.attitude;
-        // The firmware's own cascade is the personality's: ArduPilot's attitude controller
-        // for the ArduPilot personality (`inner::ardupilot_att`).
-        if cfg.personality == Personality::Ardupilot
-            && vcfg.inner.path == crate::inner::AttitudePath::Px4
-        {
-            vcfg.inner.path = crate::inner::AttitudePath::Ardupilot;
-        }
-        vcfg.step_s = 1.0 / sc.plant_rate_hz;
-        vcfg.gyro_sigma_rad_s = sc.autopilot.gyro_sigma_rad_s;
-        vcfg.seed = seed;
-        // Each firmware's landing as flown in its SITL on this plant (sitl/firmware/README.md,
-        // "land detection"): PX4's AUTO.LAND descends at MPC_LAND_SPEED 0.7 m/s and its land
-        // detector says landed 1.4 s after the touchdown; ArduPilot descends at LAND_SPEED
-        // 0.5 m/s and is land-complete (and disarms) 2.35 s after it — the throttle winding
-        // down to its floor, then LAND_DETECTOR_TRIGGER_SEC.
-        match cfg.personality {
-            Personality::Px4 => {
-                vcfg.land_speed_m_s = 0.7;
-                vcfg.land_detect_s = 1.4;
-            }
-            Personality::Ardupilot => {
-                vcfg.land_speed_m_s = 0.5;
-                vcfg.land_detect_s = 2.35;
-            }
-        }
-        let end_effector0 = plant.end_effector_w();
-        let vehicle = PlantVehicle::new(plant, vcfg, Some(joints))?;
-        let mut fcfg = FcConfig::new(cfg.personality, SocketAddr::from((Ipv4Addr::LOCALHOST, 0)));
-        fcfg.setpoint_latency_s = sc.autopilot.setpoint_latency_s;
-        fcfg.record = cfg.record_traffic;
-        fcfg.log_path = cfg.autopilot_log_path.clone();
-        fcfg.signing = cfg.fc_signing.clone();
-        if cfg.personality == Personality::Ardupilot
-            && !cfg.fc_params.iter().any(|(n, _)| n == "GUID_OPTIONS")
-        {
-            fcfg = fcfg.with_param("GUID_OPTIONS", 8.0);
-        }
-        // The emulated ArduPilot watches the companion's heartbeat as the vehicle file sets
-        // real ArduPilot up to (FS_GCS_ENABLE 5 with the companion as its GCS), and reads
-        // the thrust without angle boost as the file says.
-        if cfg.personality == Personality::Ardupilot {
-            for name in [
-                "FS_GCS_ENABLE",
-                "FS_GCS_TIMEOUT",
-                "MAV_GCS_SYSID",
-                "ATC_ANGLE_BOOST",
-            ] {
-                if let Some(v) = crate::firmware::ardupilot::vehicle_file_param(name) {
-                    fcfg = fcfg.with_param(name, v);
-                }
-            }
-        }
-        for (n, v) in &cfg.fc_params {
-            fcfg = fcfg.with_param(n, *v);
-        }
-        let fc = match &cfg.firmware {
-            None => Autopilot::Emulated(
-                FlightController::spawn_simulated(fcfg, Box::new(vehicle))
-                    .map_err(io("start the emulated autopilot"))?,
-            ),
-            Some(fw) => match &fw.spec {
-                crate::firmware::FirmwareSpec::Px4Sitl(bin) => {
-                    let mut o =
-                        crate::firmware::px4::Px4Options::new(bin.clone(), fw.run_dir.clone());
-                    o.params = fw.params.clone();
-                    o.seed = seed;
-                    Autopilot::Firmware(Box::new(crate::firmware::px4::Px4Sitl::launch(
-                        &o, vehicle,
-                    )?))
-                }
-                crate::firmware::FirmwareSpec::ArdupilotSitl(bin) => {
-                    let mut o = crate::firmware::ardupilot::ArdupilotOptions::new(
-                        bin.clone(),
-                        fw.run_dir.clone(),
-                    );
-                    o.params = fw.params.clone();
-                    o.seed = seed;
-                    Autopilot::Firmware(Box::new(
-                        crate::firmware::ardupilot::ArdupilotSitl::launch(&o, vehicle)?,
-                    ))
-                }
-            },
-        };
-
-        // Motive, unicast on an ephemeral command port; frames are sent by the stepper.
-        let m = &sc.mocap;
-        let base_packet_loss = m.drop_prob;
-        let mut bodies_cfg = vec![Body {
-            name: cfg.vehicle_body.clone(),
-            id: 1,
-        }];
-        let mut bodies = PlantBodies::vehicle(cfg.vehicle_body.clone());
-        if let Some(name) = &cfg.object_body {
-            bodies_cfg.push(Body {
-                name: name.clone(),
-                id: 2,
-            });
-            bodies = bodies.with_object(
-                name.clone(),
-                ObjectBody::Payload {
-                    resting_pos_w_m: end_effector0,
-                    resting_q_w_flu: nalgebra::UnitQuaternion::identity(),
-                },
-            );
-        }
-        let mcfg = MotiveConfig {
-            addr: Ipv4Addr::LOCALHOST,
-            command_port: 0,
-            transport: Transport::Unicast,
-            version: cfg.natnet_version,
-            up_axis: cfg.up_axis,
-            rate_hz: m.rate_hz,
-            system_latency_s: m.latency_s,
-            software_latency_s: m.latency_s.min(0.001),
-            pos_noise_m: m.pos_sigma_m,
-            rot_noise_rad: m.att_sigma_rad,
-            packet_loss: m.drop_prob,
-            clock_steps: fault_schedule.clock_steps(),
-            duplicate_sends: u32::from(cfg.mocap_duplicates),
-            seed: seed ^ 0x6d6f_7469_7665,
-            bodies: bodies_cfg,
-            ..MotiveConfig::default()
-        };
-        let slot: Arc<Mutex<Vec<SourcePose>>> = Arc::new(Mutex::new(Vec::new()));
-        let src = Arc::clone(&slot);
-        let server = MotiveServer::bind(mcfg, move |_t: f64, out: &mut Vec<SourcePose>| {
-            out.extend(lock(&src).iter().cloned());
-        })
-        .map_err(io("bind the emulated Motive"))?;
-        let natnet_command = server
-            .command_addr()
-            .map_err(io("emulated Motive address"))?;
-        let cmd_sock = server
-            .command_socket()
-            .map_err(io("emulated Motive command socket"))?;
-        let motive = Arc::new(Mutex::new(server));
-        let motive_stop = Arc::new(AtomicBool::new(false));
-        let motive_thread = {
-            let (m, stop) = (Arc::clone(&motive), Arc::clone(&motive_stop));
-            std::thread::Builder::new()
-                .name("motive-commands".into())
-                .spawn(move || serve_motive_commands(&cmd_sock, &m, &stop))
-                .map_err(io("start the Motive command thread"))?
-        };
-
-        let mavlink_addr = match &fc {
-            Autopilot::Emulated(e) => e.local_addr(),
-            Autopilot::Firmware(p) => p.companion_addr(),
-        };
-        let mocap = MocapConfig {
-            server_addr: Ipv4Addr::LOCALHOST,
-            local_addr: Ipv4Addr::LOCALHOST,
-            transport: MocapTransport::Unicast,
-            command_port: natnet_command.port(),
-            up_axis: cfg.up_axis,
-            vehicle_body: cfg.vehicle_body.clone(),
-            target_body: cfg.object_body.clone(),
-            expected_rate_hz: m.rate_hz,
-            ..MocapConfig::default()
-        };
-        let endpoints = Endpoints {
-            mavlink: format!("udpout:{mavlink_addr}"),
-            mavlink_addr,
-            natnet_command,
-            mocap,
-            servo_port: servo.path().to_path_buf(),
-        };
-        Ok(Self {
-            fc,
-            motive,
-            motive_stop,
-            motive_thread: Some(motive_thread),
-            servo,
-            endpoints,
-            slot,
-            bodies,
-            rate_hz: m.rate_hz,
-            latency_s: m.latency_s,
-            substep_s: 1.0 / sc.plant_rate_hz,
-            scenario: sc.clone(),
-            pacing: cfg.pacing,
-            next_frame: 0,
-            history: VecDeque::new(),
-            next_exposure: 0,
-            next_event: 0,
-            setpoints_at_publish: 0,
-            wall_start: None,
-            stats: WorldStats::default(),
-            faults: fault_schedule,
-            fault_state: FaultState::default(),
-            recent: VecDeque::new(),
-            base_packet_loss,
-            vehicle_body,
-            publish_clock: cfg.publish_clock,
-        })
-    }
-
     pub fn endpoints(&self) -> &Endpoints {
         &self.endpoints
     }
@@ -635,231 +406,9 @@ impl SimWorld {
         self.fc.time_s()
     }
 
-    /// Publication time of frame k, s.
-    fn publish_t(&self, k: u64) -> f64 {
-        k as f64 / self.rate_hz + self.latency_s
-    }
-
-    /// Advance to the next frame's publication time and publish it.
-    pub fn step_mocap_period(&mut self) -> Result<Frame, WorldError> {
-        let k = self.next_frame;
-        let t_pub = self.publish_t(k);
-        if self.next_frame > 0 && self.fc.setpoints_received() > self.setpoints_at_publish + 1 {
-            self.stats.extra_setpoints += 1;
-        }
-        if !self.faults.is_empty() {
-            self.apply_faults(t_pub)?;
-        }
-        let mut now = self.fc.time_s();
-        loop {
-            // Boundaries: the next exposure to record, the next payload event, publication.
-            let exposure = self.next_exposure as f64 / self.rate_hz;
-            let event = self
-                .scenario
-                .payload
-                .get(self.next_event)
-                .map_or(f64::INFINITY, |e| e.t_s);
-            if exposure <= now + 1e-12 {
-                self.record_exposure();
-                continue;
-            }
-            if event <= now + 1e-12 {
-                self.apply_payload_event()?;
-                continue;
-            }
-            let target = t_pub.min(event).min(exposure);
-            if target <= now + 1e-12 {
-                break;
-            }
-            self.fc.advance_to(target, self.substep_s)?;
-            now = target;
-        }
-
-        let mut late_s = 0.0;
-        if self.pacing == Pacing::Realtime {
-            let start = *self.wall_start.get_or_insert_with(Instant::now);
-            let due = start + Duration::from_secs_f64(t_pub);
-            let now_wall = Instant::now();
-            if now_wall < due {
-                std::thread::sleep(due - now_wall);
-            } else {
-                let late = now_wall.duration_since(due).as_secs_f64();
-                late_s = late;
-                self.stats.late_max_s = self.stats.late_max_s.max(late);
-                if late > 1.0 / self.rate_hz {
-                    self.stats.late_frames += 1;
-                }
-                if late > FALL_BEHIND_S {
-                    // Racing to catch up would fly the vehicle through that time with the
-                    // companion given no chance to answer (its autopilot would see a
-                    // setpoint gap the companion never left). Drop the time instead.
-                    if let Some(s) = self.wall_start.as_mut() {
-                        *s += Duration::from_secs_f64(late);
-                    }
-                    self.stats.fell_behind += 1;
-                    self.stats.dropped_s += late;
-                }
-            }
-        }
-
-        let poses = match self.history.front() {
-            Some((n, _)) if *n == k => self.history.pop_front().map(|(_, p)| p),
-            _ => None,
-        }
-        .unwrap_or_default();
-        let poses = if self.faults.is_empty() {
-            poses
-        } else {
-            self.delayed(k, poses)
-        };
-        *lock(&self.slot) = poses;
-        if let Some(c) = &self.publish_clock {
-            c.set(osprey::time::Stamp::from_secs_f64(t_pub));
-        }
-        // Count before sending: an answer may arrive before send_next_frame returns.
-        self.setpoints_at_publish = self.fc.setpoints_received();
-        let sent = lock(&self.motive)
-            .send_next_frame()
-            .map_err(io("send a NatNet frame"))?;
-        self.next_frame += 1;
-        self.stats.frames += 1;
-        Ok(Frame {
-            number: k,
-            t_s: t_pub,
-            exposure_t_s: k as f64 / self.rate_hz,
-            sent,
-            late_s,
-        })
-    }
-
-    /// The schedule's state at `t_s` applied to the emulators (only what changed).
-    fn apply_faults(&mut self, t_s: f64) -> Result<(), WorldError> {
-        let st = self.faults.state_at(t_s);
-        if st == self.fault_state {
-            return Ok(());
-        }
-        let old = std::mem::replace(&mut self.fault_state, st.clone());
-        {
-            let mut m = lock(&self.motive);
-            let c = m.config_mut();
-            c.packet_loss = self.base_packet_loss.max(st.mocap_loss);
-            c.dropouts = if st.mocap_dropout {
-                vec![(f64::NEG_INFINITY, f64::INFINITY)]
-            } else {
-                Vec::new()
-            };
-            c.occlusions = if st.occluded {
-                vec![(self.vehicle_body.clone(), f64::NEG_INFINITY, f64::INFINITY)]
-            } else {
-                Vec::new()
-            };
-            c.system_latency_s = self.latency_s + self.delay_frames() as f64 / self.rate_hz;
-        }
-        self.fc.apply_faults(&st)?;
-        {
-            let mut bus = self.servo.bus();
-            for id in st.servos_silent.union(&old.servos_silent) {
-                if let Some(s) = bus.servo_mut(*id) {
-                    s.faults.silent = st.servos_silent.contains(id);
-                }
-            }
-            for id in st.servos_overloaded.difference(&old.servos_overloaded) {
-                if let Some(s) = bus.servo_mut(*id) {
-                    s.inject_overload();
-                }
-            }
-        }
-        let wind = Vector3::from(st.wind_w_m_s);
-        let scale = st.thrust_scale;
-        self.fc.with_vehicle_mut(|v: &mut PlantVehicle| {
-            v.plant_mut().set_wind_extra_w_m_s(wind);
-            v.plant_mut().set_rotor_thrust_scale(scale);
-        });
-        if st.payload_kg != old.payload_kg {
-            if old.payload_kg > 0.0 {
-                self.release_payload();
-            }
-            if st.payload_kg > 0.0 {
-                let side = 0.05f64;
-                self.attach_payload(&PayloadParams {
-                    mass_kg: st.payload_kg,
-                    inertia_kg_m2: [st.payload_kg * side * side / 6.0; 3],
-                })?;
-            }
-        }
-        Ok(())
-    }
-
-    /// The active latency fault in whole mocap periods.
-    fn delay_frames(&self) -> u64 {
-        (self.fault_state.mocap_extra_latency_s * self.rate_hz).round() as u64
-    }
-
-    /// Frame k's poses, or (under a latency fault) those of the frame exposed that much
-    /// earlier; the server stamps the longer latency.
-    fn delayed(&mut self, k: u64, poses: Vec<SourcePose>) -> Vec<SourcePose> {
-        self.recent.push_back((k, poses.clone()));
-        while self.recent.len() > 128 {
-            self.recent.pop_front();
-        }
-        let d = self.delay_frames();
-        if d == 0 {
-            return poses;
-        }
-        let want = k.saturating_sub(d);
-        self.recent
-            .iter()
-            .find(|(n, _)| *n == want)
-            .map(|(_, p)| p.clone())
-            .unwrap_or(poses)
-    }
-
     /// What the fault schedule has the emulators doing now.
     pub fn fault_state(&self) -> &FaultState {
         &self.fault_state
-    }
-
-    fn record_exposure(&mut self) {
-        let mut out = Vec::new();
-        let bodies = &self.bodies;
-        self.fc
-            .with_vehicle(|v: &PlantVehicle| bodies.poses(v.plant(), &mut out));
-        self.history.push_back((self.next_exposure, out));
-        self.next_exposure += 1;
-    }
-
-    fn apply_payload_event(&mut self) -> Result<(), WorldError> {
-        let Some(ev) = self.scenario.payload.get(self.next_event).cloned() else {
-            return Ok(());
-        };
-        self.next_event += 1;
-        let r = self
-            .fc
-            .with_vehicle_mut(|v: &mut PlantVehicle| match ev.action {
-                PayloadAction::Pick => {
-                    let side = 0.05f64;
-                    let p = PayloadParams {
-                        mass_kg: ev.mass_kg,
-                        inertia_kg_m2: ev
-                            .inertia_kg_m2
-                            .unwrap_or([ev.mass_kg * side * side / 6.0; 3]),
-                    };
-                    v.plant_mut()
-                        .attach_payload(&p, &Vector3::zeros(), &Vector3::zeros())
-                        .map_err(|e| e.to_string())
-                }
-                PayloadAction::Drop => {
-                    v.plant_mut().release_payload();
-                    Ok(())
-                }
-            });
-        match r {
-            Some(Err(message)) => Err(WorldError::Payload {
-                t_s: ev.t_s,
-                message,
-            }),
-            _ => Ok(()),
-        }
     }
 
     /// Lockstep: wait (at most `bound`, wall time) until the autopilot has received a
@@ -988,26 +537,6 @@ impl Drop for SimWorld {
         self.motive_stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.motive_thread.take() {
             let _ = t.join();
-        }
-    }
-}
-
-/// Answer Motive commands as they arrive (the stepper sends the frames).
-fn serve_motive_commands(
-    sock: &std::net::UdpSocket,
-    server: &Mutex<MotiveServer>,
-    stop: &AtomicBool,
-) {
-    while !stop.load(Ordering::Relaxed) {
-        let mut pfd = libc::pollfd {
-            fd: sock.as_raw_fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        // SAFETY: one valid pollfd for a socket this thread holds open.
-        let ready = unsafe { libc::poll(&mut pfd, 1, 50) };
-        if ready > 0 && lock(server).serve_commands(Duration::ZERO).is_err() {
-            std::thread::sleep(Duration::from_millis(5));
         }
     }
 }
