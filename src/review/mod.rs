@@ -22,30 +22,39 @@
 //! hash and the git revision. What the log does not hold is said so, by name.
 //!
 //! **Two flights** ([`compare`]): one report with both overlaid and a scorecard diff table.
+//!
+//! This file computes the scorecard and holds the figures' common parts; `figures.rs` draws
+//! the figures, `events.rs` turns the events into words and phases, `html.rs` assembles the
+//! report.
 
 pub mod autopilot;
 pub mod browser;
 pub mod compare;
 pub mod dataflash;
+mod events;
 mod figures;
+mod html;
 pub mod svg;
 pub mod ulog;
 
+use events::{EVENTS_SHOWN, event_kinds};
+pub use events::{EventPhase, event_phases, readable};
 use figures::figures;
+use html::{SCRIPT, STYLE, push_figures};
+pub use html::{report_html, report_html_with};
 
-use std::collections::{BTreeMap, HashMap};
-use std::fmt::Write;
+use std::collections::HashMap;
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::Value;
 
 use crate::log::channels::Quat;
-use crate::log::reader::{Completeness, FlightLogData};
+use crate::log::reader::FlightLogData;
 use crate::log::sitl::{self, SitlMetaError};
 use crate::scorecard::{
     FlightCounts, FlightSetup, Mode, ScoreTick, Scorecard, TruthSample, score_flight,
 };
-use svg::{BLACK, BLUE, Chart, GREEN, GREY, HLine, ORANGE, PURPLE, RED, Series, Series3, esc};
+use svg::{BLACK, BLUE, Chart, GREEN, GREY, HLine, ORANGE, PURPLE, RED, Series, Series3};
 
 /// Where the scorecard came from.
 #[derive(Debug, Clone, PartialEq)]
@@ -340,8 +349,6 @@ fn fig(id: &'static str, caption: &str, svg: Option<String>, missing: &str) -> F
 }
 
 const NOT_RECORDED: &str = "not recorded in this log";
-/// Events of one kind listed at each end of the table.
-const EVENTS_SHOWN: usize = 3;
 
 fn chart(title: &str, y_label: &str, series: Vec<Series>, vmarks: &[f64]) -> Chart {
     Chart {
@@ -362,149 +369,6 @@ fn mass_bounds(config_toml: &str) -> Option<(f64, f64)> {
         p.get("mass_min_kg")?.as_float()?,
         p.get("mass_max_kg")?.as_float()?,
     ))
-}
-
-/// An autopilot event as words. Logs written before the flight log said them in words hold
-/// the link event's debug form (`ModeChanged { from: Some(Mode { profile: Px4, custom_mode:
-/// 196608 }), to: … }`); those are read back into the same words the runtime now writes
-/// ("mode POSCTL → OFFBOARD", "WARNING: text"). Anything else is returned as it is.
-pub fn readable(message: &str) -> std::borrow::Cow<'_, str> {
-    use crate::config::AutopilotProfile;
-    use crate::io::mavlink::modes::Mode;
-    use crate::io::mavlink::status::LinkEvent;
-    use std::borrow::Cow;
-    let modes = |text: &str| -> Vec<Mode> {
-        let mut out = Vec::new();
-        let mut rest = text;
-        while let Some(i) = rest.find("profile: ") {
-            rest = &rest[i + 9..];
-            let profile = if rest.starts_with("Px4") {
-                AutopilotProfile::Px4
-            } else if rest.starts_with("Ardupilot") {
-                AutopilotProfile::Ardupilot
-            } else {
-                return Vec::new();
-            };
-            let Some(j) = rest.find("custom_mode: ") else {
-                return Vec::new();
-            };
-            rest = &rest[j + 13..];
-            let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
-            let Ok(custom_mode) = digits.parse() else {
-                return Vec::new();
-            };
-            out.push(Mode {
-                profile,
-                custom_mode,
-            });
-        }
-        out
-    };
-    let event = if let Some(rest) = message.strip_prefix("ModeChanged {") {
-        let m = modes(rest);
-        match (rest.trim_start().starts_with("from: None"), m.as_slice()) {
-            (true, [to]) => Some(LinkEvent::ModeChanged {
-                from: None,
-                to: *to,
-            }),
-            (false, [from, to]) => Some(LinkEvent::ModeChanged {
-                from: Some(*from),
-                to: *to,
-            }),
-            _ => None,
-        }
-    } else if let Some(rest) = message.strip_prefix("StatusText { severity: ") {
-        let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
-        let text = rest
-            .split_once("text: \"")
-            .and_then(|(_, t)| t.strip_suffix("\" }"));
-        match (digits.parse::<u8>(), text) {
-            (Ok(severity), Some(t)) => Some(LinkEvent::StatusText {
-                severity,
-                text: t.replace("\\\"", "\"").replace("\\\\", "\\"),
-            }),
-            _ => None,
-        }
-    } else {
-        match message {
-            "ArmedChanged { armed: true }" => Some(LinkEvent::ArmedChanged { armed: true }),
-            "ArmedChanged { armed: false }" => Some(LinkEvent::ArmedChanged { armed: false }),
-            "HeartbeatRegained" => Some(LinkEvent::HeartbeatRegained),
-            _ => None,
-        }
-    };
-    match event {
-        Some(e) => Cow::Owned(e.to_string()),
-        None => Cow::Borrowed(message),
-    }
-}
-
-/// Every event with its index among events of its kind (1-based), that kind's count and
-/// the kind's text: events of one kind (same level, source and text but for its numbers),
-/// e.g. the 20 Hz arm tasks of a SITL mission, are shown by their first and last few.
-fn event_kinds(d: &FlightLogData) -> Vec<(usize, &crate::log::channels::LogMsg, usize, String)> {
-    let kind = |e: &crate::log::channels::LogMsg| {
-        // Each number (digits and their point) becomes one `#`.
-        let mut text = String::new();
-        let mut in_num = false;
-        for c in readable(&e.message).chars() {
-            let digit = c.is_ascii_digit() || (in_num && c == '.');
-            if digit && !in_num {
-                text.push('#');
-            } else if !digit {
-                text.push(c);
-            }
-            in_num = digit;
-        }
-        format!("{} [{}] {text}", e.level, e.name)
-    };
-    let mut per_kind: HashMap<String, usize> = HashMap::new();
-    for e in &d.events {
-        *per_kind.entry(kind(&e.msg)).or_default() += 1;
-    }
-    let mut seen: HashMap<String, usize> = HashMap::new();
-    d.events
-        .iter()
-        .map(|e| {
-            let k = kind(&e.msg);
-            let total = per_kind.get(&k).copied().unwrap_or(0);
-            let n = seen.entry(k.clone()).or_default();
-            *n += 1;
-            (*n, &e.msg, total, k)
-        })
-        .collect()
-}
-
-/// A run of consecutive events of one kind (see [`event_kinds`]).
-pub struct EventPhase<'a> {
-    pub first: &'a crate::log::channels::LogMsg,
-    /// The run's last event, when it has more than one.
-    pub last: Option<&'a crate::log::channels::LogMsg>,
-    pub count: usize,
-}
-
-/// The events with each run of one kind folded into one phase: the SITL mission's 20 Hz
-/// arm goals become "arm Joints at 5.00 s … (901 like it; the last: … at 50.00 s)", and a
-/// mode change between two runs splits them.
-pub fn event_phases(d: &FlightLogData) -> Vec<EventPhase<'_>> {
-    let mut out: Vec<(String, EventPhase)> = Vec::new();
-    for (_, e, _, kind) in event_kinds(d) {
-        match out.last_mut() {
-            Some((k, p)) if *k == kind => {
-                p.last = Some(e);
-                p.count += 1;
-            }
-            _ => out.push((
-                kind,
-                EventPhase {
-                    first: e,
-                    last: None,
-                    count: 1,
-                },
-            )),
-        }
-    }
-    out.into_iter().map(|(_, p)| p).collect()
 }
 
 /// ‖p_e − (ζd + X_e(ηd))‖ at every tick the simulator joined to a truth frame.
@@ -535,257 +399,6 @@ pub fn figure_svgs(d: &FlightLogData) -> Vec<(&'static str, String)> {
         .into_iter()
         .filter_map(|f| f.svg.ok().map(|s| (f.id, s)))
         .collect()
-}
-
-const STYLE: &str = "body{font-family:sans-serif;margin:24px auto;max-width:820px;color:#222}\
-h1{font-size:22px}h2{font-size:17px;margin-top:28px;border-bottom:1px solid #ddd}\
-table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ddd;padding:3px 8px;text-align:left}\
-td.num{text-align:right;font-family:monospace}figure{margin:14px 0}figcaption{font-size:12px;color:#555}\
-.missing{border:1px dashed #bbb;padding:8px;margin:14px 0;font-size:13px;color:#555}\
-.warn{background:#fff3cd;border:1px solid #e0c060;padding:8px}.ok{color:#2a7a2a}\
-pre{background:#f6f6f6;padding:8px;font-size:12px;overflow:auto;max-height:480px}";
-
-/// The check the browser test reads: every `figure.plot` must hold an SVG with data marks
-/// and a non-empty box; it writes the count into `#plot-check` and logs a console error for
-/// each failure (a script error leaves the marker unwritten).
-const SCRIPT: &str = r#"(function(){
-var figs=document.querySelectorAll('figure.plot');var drawn=0;
-figs.forEach(function(f){var s=f.querySelector('svg');
-var n=s?s.querySelectorAll('polyline,circle,rect').length:0;var b=s?s.getBBox():null;
-if(s&&n>2&&b.width>0&&b.height>0){drawn++;f.setAttribute('data-drawn','yes');}
-else{console.error('plot not drawn: '+f.id);}});
-var p=document.getElementById('plot-check');
-p.textContent='plots drawn: '+drawn+' of '+figs.length;
-p.setAttribute('data-ok',(drawn===figs.length&&figs.length>0)?'yes':'no');
-})();"#;
-
-/// Each figure as a `figure.plot` (the browser check's target), or a box saying why not.
-fn push_figures(h: &mut String, figs: Vec<Fig>) {
-    for f in figs {
-        match f.svg {
-            Ok(s) => {
-                let _ = write!(
-                    h,
-                    "<figure class=\"plot\" id=\"fig-{}\">{s}<figcaption>{}</figcaption></figure>",
-                    f.id,
-                    esc(&f.caption)
-                );
-            }
-            Err(why) => {
-                let _ = write!(
-                    h,
-                    "<div class=\"missing\" id=\"fig-{}\"><b>{}</b>: {}</div>",
-                    f.id,
-                    esc(&f.caption),
-                    esc(&why)
-                );
-            }
-        }
-    }
-}
-
-/// The whole report as one HTML document (no external references of any kind).
-pub fn report_html(
-    d: &FlightLogData,
-    card: &Result<ReviewCard, ReviewError>,
-    log_name: &str,
-) -> String {
-    report_html_with(d, card, log_name, None)
-}
-
-/// [`report_html`] with the autopilot's own log of the flight beside it.
-pub fn report_html_with(
-    d: &FlightLogData,
-    card: &Result<ReviewCard, ReviewError>,
-    log_name: &str,
-    autopilot: Option<&autopilot::AutopilotSection>,
-) -> String {
-    let mut h = String::with_capacity(512 * 1024);
-    let scen = d.meta.get("scenario").map(String::as_str).unwrap_or("?");
-    let _ = write!(
-        h,
-        "<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>Flight review: {}</title><style>{STYLE}</style></head><body>",
-        esc(scen)
-    );
-    let _ = write!(
-        h,
-        "<h1>Flight review: {}</h1><p>Log <code>{}</code>, {}.</p>",
-        esc(scen),
-        esc(log_name),
-        esc(&d.describe())
-    );
-    match d.completeness() {
-        Completeness::Complete => {}
-        Completeness::NotClosed => h.push_str(
-            "<p class=\"warn\">The writer did not close this log: it may end early. Everything below is what could be read.</p>",
-        ),
-        Completeness::Truncated {
-            valid_bytes,
-            file_bytes,
-            reason,
-        } => {
-            let _ = write!(
-                h,
-                "<p class=\"warn\">TRUNCATED log: {valid_bytes} of {file_bytes} bytes readable (stopped at: {}). Everything below is what could be read.</p>",
-                esc(reason)
-            );
-        }
-    }
-    if !d.undecodable.is_empty() {
-        let list: Vec<String> = d
-            .undecodable
-            .iter()
-            .map(|(k, v)| format!("{k}: {v}"))
-            .collect();
-        let _ = write!(
-            h,
-            "<p class=\"warn\">Messages that did not decode (left out): {}</p>",
-            esc(&list.join(", "))
-        );
-    }
-
-    h.push_str("<h2>Scorecard</h2>");
-    match card {
-        Ok(c) => {
-            match &c.origin {
-                CardOrigin::Sitl {
-                    disagreements,
-                    stored,
-                } => {
-                    if disagreements.is_empty() {
-                        h.push_str("<p class=\"ok\">Recomputed from the simulator's records in this log; equal, key by key, to the scorecard <code>osprey sitl</code> printed for this flight.</p>");
-                    } else {
-                        let _ = write!(
-                            h,
-                            "<p class=\"warn\">Recomputed from the simulator's records; it differs from the scorecard stored by <code>osprey sitl</code>{}: {}</p>",
-                            if stored.is_some() { "" } else { " (none stored)" },
-                            esc(&disagreements.join("; "))
-                        );
-                    }
-                }
-                CardOrigin::FromLog { .. } => h.push_str(
-                    "<p>From the companion's channels, with the mocap pose as the truth (no simulator records in this log); keys the log cannot determine say so.</p>",
-                ),
-            }
-            h.push_str("<table><tr><th>key</th><th>value</th></tr>");
-            for (k, v) in c.rows() {
-                let _ = write!(h, "<tr><td>{k}</td><td class=\"num\">{}</td></tr>", esc(&v));
-            }
-            h.push_str("</table>");
-        }
-        Err(e) => {
-            let _ = write!(
-                h,
-                "<p class=\"warn\">No scorecard: {}</p>",
-                esc(&e.to_string())
-            );
-        }
-    }
-
-    h.push_str("<h2>Figures</h2><p id=\"plot-check\" data-ok=\"pending\">plots: checking…</p>");
-    push_figures(&mut h, figures(d));
-    if let Some(a) = autopilot {
-        autopilot::section_html(&mut h, &a.path, &a.result);
-        push_figures(&mut h, a.figures(d));
-    }
-
-    h.push_str("<h2>Events</h2>");
-    if d.events.is_empty() {
-        h.push_str("<p>No events in this log.</p>");
-    } else {
-        let phases = event_phases(d);
-        let _ = write!(
-            h,
-            "<p>{} events in {} rows: a run of events of one kind (the same words but for \
-             their numbers, e.g. the arm's goals of a mission's tasks) is one phase, shown by \
-             its first and last.</p>",
-            d.events.len(),
-            phases.len()
-        );
-        h.push_str("<table id=\"events\"><tr><th>t (s)</th><th>level</th><th>source</th><th>message</th></tr>");
-        for p in &phases {
-            let lvl = ["?", "debug", "info", "warning", "error", "fatal"]
-                .get(usize::from(p.first.level))
-                .copied()
-                .unwrap_or("?");
-            let (t, msg) = match p.last {
-                Some(last) => (
-                    format!("{:.3}–{:.3}", p.first.t_s, last.t_s),
-                    format!(
-                        "{} … ({} like it; the last: {})",
-                        readable(&p.first.message),
-                        p.count,
-                        readable(&last.message)
-                    ),
-                ),
-                None => (
-                    format!("{:.3}", p.first.t_s),
-                    readable(&p.first.message).into_owned(),
-                ),
-            };
-            let _ = write!(
-                h,
-                "<tr><td class=\"num\">{t}</td><td>{lvl}</td><td>{}</td><td>{}</td></tr>",
-                esc(&p.first.name),
-                esc(&msg)
-            );
-        }
-        h.push_str("</table>");
-    }
-
-    h.push_str("<h2>Flight</h2><table>");
-    let get = |k: &str| {
-        d.meta
-            .get(k)
-            .filter(|v| !v.is_empty())
-            .cloned()
-            .unwrap_or_else(|| NOT_RECORDED.to_string())
-    };
-    for k in [
-        "git_rev",
-        "osprey_version",
-        "model_sha256",
-        "scenario",
-        "mode",
-        "created_utc",
-        "format_version",
-    ] {
-        let _ = write!(h, "<tr><td>{k}</td><td>{}</td></tr>", esc(&get(k)));
-    }
-    if let Some(s) = &d.sitl {
-        for k in ["controller", "gains", "attitude", "autopilot", "seed"] {
-            if let Some(v) = s.get(k) {
-                let _ = write!(h, "<tr><td>sitl {k}</td><td>{}</td></tr>", esc(v));
-            }
-        }
-    }
-    h.push_str(
-        "</table><h2>Messages per topic</h2><table><tr><th>topic</th><th>messages</th></tr>",
-    );
-    let counts: BTreeMap<&String, &u64> = d.counts.iter().collect();
-    for (k, v) in counts {
-        let _ = write!(h, "<tr><td>{}</td><td class=\"num\">{v}</td></tr>", esc(k));
-    }
-    h.push_str("</table>");
-    if let Some(end) = &d.end {
-        h.push_str("<h2>Writer's closing record</h2><table>");
-        for (k, v) in end {
-            let _ = write!(
-                h,
-                "<tr><td>{}</td><td class=\"num\">{}</td></tr>",
-                esc(k),
-                esc(v)
-            );
-        }
-        h.push_str("</table>");
-    }
-    let _ = write!(
-        h,
-        "<h2>Effective config</h2><pre>{}</pre>",
-        esc(&get("config_toml"))
-    );
-    let _ = write!(h, "<script>{SCRIPT}</script></body></html>");
-    h
 }
 
 #[cfg(test)]
