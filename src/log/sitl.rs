@@ -269,27 +269,71 @@ pub fn parse_metadata(
 pub fn append(path: &Path, rec: &SitlRecord<'_>) -> Result<(), AppendError> {
     // Streamed, twice: the log of a long flight is hundreds of MB, and holding it here made
     // a 30-minute wire SITL end at 190 MB of RSS (the soak's memory check).
-    let open = || {
-        File::open(path)
-            .and_then(|f| Ok((f.metadata()?.len(), f)))
-            .map(|(len, f)| super::reader::StreamRecords::new(std::io::BufReader::new(f), len))
-            .map_err(|source| AppendError::Read {
-                path: path.to_path_buf(),
-                source,
-            })
-    };
-    let merr = |what: &str| {
-        let path = path.to_path_buf();
-        let what = what.to_string();
-        move |source| AppendError::Mcap { path, what, source }
-    };
-    // The clock mapping of the companion's log (flight clock → UTC log time).
+    let head = read_head(path)?;
+    let tmp = path.with_extension("mcap.tmp");
+    let file = File::create(&tmp).map_err(|source| AppendError::Write {
+        path: tmp.clone(),
+        source,
+    })?;
+    let mut w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .profile(head.profile)
+        .library(head.library)
+        .create(BufWriter::new(file))
+        .map_err(mcap_err(path, "cannot start the copy"))?;
+    let copied = copy_records(path, &mut w)?;
+    write_sitl_records(path, &mut w, rec, &copied, head.offset_ns)?;
+    w.finish()
+        .map_err(mcap_err(path, "cannot finish the copy"))?;
+    let mut out = w.into_inner();
+    std::io::Write::flush(&mut out).map_err(|source| AppendError::Write {
+        path: tmp.clone(),
+        source,
+    })?;
+    drop(out);
+    std::fs::rename(&tmp, path).map_err(|source| AppendError::Write {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok(())
+}
+
+/// The log's records, streamed from the file.
+fn open_records(
+    path: &Path,
+) -> Result<super::reader::StreamRecords<std::io::BufReader<File>>, AppendError> {
+    File::open(path)
+        .and_then(|f| Ok((f.metadata()?.len(), f)))
+        .map(|(len, f)| super::reader::StreamRecords::new(std::io::BufReader::new(f), len))
+        .map_err(|source| AppendError::Read {
+            path: path.to_path_buf(),
+            source,
+        })
+}
+
+/// The error of an MCAP step (`what`) on the log at `path`; owns its copies of both, so a
+/// step's error outlives the borrow.
+fn mcap_err(path: &Path, what: &str) -> impl FnOnce(mcap::McapError) -> AppendError + use<> {
+    let path = path.to_path_buf();
+    let what = what.to_string();
+    move |source| AppendError::Mcap { path, what, source }
+}
+
+/// What the copy keeps from the companion's log's head.
+struct LogHead {
+    library: String,
+    profile: String,
+    /// The clock mapping of the companion's log (flight clock → UTC log time).
+    offset_ns: i128,
+}
+
+/// The header and the `osprey` metadata: the first records the writer puts down.
+fn read_head(path: &Path) -> Result<LogHead, AppendError> {
     let mut offset_ns: Option<i128> = None;
     let mut library = String::new();
     let mut profile = String::new();
-    // The header and the `osprey` metadata are the first records the writer puts down.
-    for r in open()? {
-        match r.map_err(merr("unreadable record"))? {
+    for r in open_records(path)? {
+        match r.map_err(mcap_err(path, "unreadable record"))? {
             Record::Header(h) => {
                 library = h.library;
                 profile = h.profile;
@@ -309,45 +353,49 @@ pub fn append(path: &Path, rec: &SitlRecord<'_>) -> Result<(), AppendError> {
             path: path.to_path_buf(),
         });
     };
-    let log_time = |t_s: f64| {
-        let ns = (t_s * 1e9).round() as i128 + offset_ns;
-        u64::try_from(ns.max(0)).unwrap_or(u64::MAX)
-    };
+    Ok(LogHead {
+        library,
+        profile,
+        offset_ns,
+    })
+}
 
-    let tmp = path.with_extension("mcap.tmp");
-    let file = File::create(&tmp).map_err(|source| AppendError::Write {
-        path: tmp.clone(),
-        source,
-    })?;
-    let mut w = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .profile(profile)
-        .library(library)
-        .create(BufWriter::new(file))
-        .map_err(merr("cannot start the copy"))?;
-    let mut max_schema = 0u16;
-    let mut max_channel = 0u16;
-    let mut seq = 0u32;
-    for r in open()? {
+/// What the copy of the original records used: the new schemas and channels take the ids
+/// after these, and the new messages' sequence numbers follow the last one.
+struct Copied {
+    max_schema: u16,
+    max_channel: u16,
+    seq: u32,
+}
+
+/// Copy every record of the log at `path` into `w`, unchanged.
+fn copy_records(path: &Path, w: &mut mcap::Writer<BufWriter<File>>) -> Result<Copied, AppendError> {
+    let merr = |what: &str| mcap_err(path, what);
+    let mut c = Copied {
+        max_schema: 0,
+        max_channel: 0,
+        seq: 0,
+    };
+    for r in open_records(path)? {
         match r.map_err(merr("unreadable record"))? {
             Record::Schema { header, data } => {
-                max_schema = max_schema.max(header.id);
+                c.max_schema = c.max_schema.max(header.id);
                 w.add_schema_with_id(header.id, &header.name, &header.encoding, &data)
                     .map_err(merr("schema"))?;
             }
-            Record::Channel(c) => {
-                max_channel = max_channel.max(c.id);
+            Record::Channel(ch) => {
+                c.max_channel = c.max_channel.max(ch.id);
                 w.add_channel_with_id(
-                    c.id,
-                    c.schema_id,
-                    &c.topic,
-                    &c.message_encoding,
-                    &c.metadata,
+                    ch.id,
+                    ch.schema_id,
+                    &ch.topic,
+                    &ch.message_encoding,
+                    &ch.metadata,
                 )
                 .map_err(merr("channel"))?;
             }
             Record::Message { header, data } => {
-                seq = seq.max(header.sequence);
+                c.seq = c.seq.max(header.sequence);
                 w.write_to_known_channel(&header, &data)
                     .map_err(merr("message"))?;
             }
@@ -355,6 +403,25 @@ pub fn append(path: &Path, rec: &SitlRecord<'_>) -> Result<(), AppendError> {
             _ => {}
         }
     }
+    Ok(c)
+}
+
+/// The simulator's records after the copy: the two channels with their schemas, every tick
+/// and truth row at its flight time on the log's clock (`offset_ns`), and the `osprey.sitl`
+/// metadata.
+fn write_sitl_records(
+    path: &Path,
+    w: &mut mcap::Writer<BufWriter<File>>,
+    rec: &SitlRecord<'_>,
+    copied: &Copied,
+    offset_ns: i128,
+) -> Result<(), AppendError> {
+    let merr = |what: &str| mcap_err(path, what);
+    let log_time = |t_s: f64| {
+        let ns = (t_s * 1e9).round() as i128 + offset_ns;
+        u64::try_from(ns.max(0)).unwrap_or(u64::MAX)
+    };
+    let mut seq = copied.seq;
     let schema_tick = serde_json::to_vec(&json!({
         "title": "osprey.SitlTick",
         "description": "the simulator's view of one companion tick (for the scorecard)",
@@ -365,14 +432,14 @@ pub fn append(path: &Path, rec: &SitlRecord<'_>) -> Result<(), AppendError> {
         "description": "the plant's truth at one mocap frame",
         "type": "object",
     }))?;
-    let st = max_schema + 1;
-    let sr = max_schema + 2;
+    let st = copied.max_schema + 1;
+    let sr = copied.max_schema + 2;
     w.add_schema_with_id(st, "osprey.SitlTick", "jsonschema", &schema_tick)
         .map_err(merr("schema"))?;
     w.add_schema_with_id(sr, "osprey.SitlTruth", "jsonschema", &schema_truth)
         .map_err(merr("schema"))?;
-    let ct = max_channel + 1;
-    let cr = max_channel + 2;
+    let ct = copied.max_channel + 1;
+    let cr = copied.max_channel + 2;
     let none = BTreeMap::new();
     w.add_channel_with_id(ct, st, TOPIC_TICK, "json", &none)
         .map_err(merr("channel"))?;
@@ -423,16 +490,5 @@ pub fn append(path: &Path, rec: &SitlRecord<'_>) -> Result<(), AppendError> {
         metadata: metadata(rec)?,
     })
     .map_err(merr("metadata"))?;
-    w.finish().map_err(merr("cannot finish the copy"))?;
-    let mut out = w.into_inner();
-    std::io::Write::flush(&mut out).map_err(|source| AppendError::Write {
-        path: tmp.clone(),
-        source,
-    })?;
-    drop(out);
-    std::fs::rename(&tmp, path).map_err(|source| AppendError::Write {
-        path: path.to_path_buf(),
-        source,
-    })?;
     Ok(())
 }
