@@ -103,46 +103,7 @@ const ONLY_ONE: &str = "not recorded in both logs";
 
 fn figures(a: &FlightLogData, b: &FlightLogData) -> Vec<Fig> {
     let mut figs = Vec::new();
-    let track = |d: &FlightLogData| -> Vec<[f64; 3]> {
-        if d.sitl_truth.is_empty() {
-            d.estimate
-                .iter()
-                .map(|e| [e.msg.pos_w_m.x, e.msg.pos_w_m.y, e.msg.pos_w_m.z])
-                .collect()
-        } else {
-            d.sitl_truth
-                .iter()
-                .map(|t| [t.msg.pos_w_m.x, t.msg.pos_w_m.y, t.msg.pos_w_m.z])
-                .collect()
-        }
-    };
-    let mut tracks = vec![Series3 {
-        name: "reference ζd (A)".into(),
-        color: BLACK,
-        pts: a
-            .reference
-            .iter()
-            .map(|r| [r.msg.pos_w_m.x, r.msg.pos_w_m.y, r.msg.pos_w_m.z])
-            .collect(),
-        dashed: true,
-    }];
-    for (d, tag, color) in [(a, "A", BLUE), (b, "B", ORANGE)] {
-        tracks.push(Series3 {
-            name: format!("ζ {tag}"),
-            color,
-            pts: track(d),
-            dashed: false,
-        });
-    }
-    let complete = tracks.iter().all(|t| !t.pts.is_empty());
-    figs.push(fig(
-        "track3d",
-        "3-D tracks of both flights against A's reference, isometric view",
-        complete
-            .then(|| svg::track3d("3-D tracks", &tracks))
-            .flatten(),
-        ONLY_ONE,
-    ));
+    figs.push(tracks(a, b));
     figs.push(fig(
         "e1",
         "‖e1‖ = ‖ζ − ζd‖ (eq. 20), both flights",
@@ -173,35 +134,7 @@ fn figures(a: &FlightLogData, b: &FlightLogData) -> Vec<Fig> {
         ),
         ONLY_ONE,
     ));
-    let mass = both(a, b, "m̂", &|d| {
-        d.adaptive
-            .iter()
-            .map(|x| (x.msg.t_s, x.msg.mass_kg))
-            .collect()
-    });
-    let mass_svg = (mass.len() == 2)
-        .then(|| {
-            let mut c = chart("mass estimate m̂ (eq. 27)", "kg", mass, &[]);
-            for (d, tag, color) in [(a, "A", BLUE), (b, "B", ORANGE)] {
-                if let Some((lo, hi)) = d.meta.get("config_toml").and_then(|t| mass_bounds(t)) {
-                    for (y, which) in [(lo, "min"), (hi, "max")] {
-                        c.hlines.push(HLine {
-                            y,
-                            label: format!("{which} {tag}"),
-                            color,
-                        });
-                    }
-                }
-            }
-            svg::line_chart(&c)
-        })
-        .flatten();
-    figs.push(fig(
-        "mass",
-        "m̂ of both flights with each one's projection bounds",
-        mass_svg,
-        ONLY_ONE,
-    ));
+    figs.push(mass(a, b));
     for (k, joint) in ["η1", "η2"].iter().enumerate() {
         figs.push(fig(
             if k == 0 { "eta1" } else { "eta2" },
@@ -253,6 +186,84 @@ fn figures(a: &FlightLogData, b: &FlightLogData) -> Vec<Fig> {
         ONLY_ONE,
     ));
     figs
+}
+
+/// Both flights' 3-D tracks (the plant's truth where the log has it, else the estimate)
+/// against A's reference.
+fn tracks(a: &FlightLogData, b: &FlightLogData) -> Fig {
+    let track = |d: &FlightLogData| -> Vec<[f64; 3]> {
+        if d.sitl_truth.is_empty() {
+            d.estimate
+                .iter()
+                .map(|e| [e.msg.pos_w_m.x, e.msg.pos_w_m.y, e.msg.pos_w_m.z])
+                .collect()
+        } else {
+            d.sitl_truth
+                .iter()
+                .map(|t| [t.msg.pos_w_m.x, t.msg.pos_w_m.y, t.msg.pos_w_m.z])
+                .collect()
+        }
+    };
+    let mut tracks = vec![Series3 {
+        name: "reference ζd (A)".into(),
+        color: BLACK,
+        pts: a
+            .reference
+            .iter()
+            .map(|r| [r.msg.pos_w_m.x, r.msg.pos_w_m.y, r.msg.pos_w_m.z])
+            .collect(),
+        dashed: true,
+    }];
+    for (d, tag, color) in [(a, "A", BLUE), (b, "B", ORANGE)] {
+        tracks.push(Series3 {
+            name: format!("ζ {tag}"),
+            color,
+            pts: track(d),
+            dashed: false,
+        });
+    }
+    let complete = tracks.iter().all(|t| !t.pts.is_empty());
+    fig(
+        "track3d",
+        "3-D tracks of both flights against A's reference, isometric view",
+        complete
+            .then(|| svg::track3d("3-D tracks", &tracks))
+            .flatten(),
+        ONLY_ONE,
+    )
+}
+
+/// m̂ of eq. (27) of both flights, with each one's projection bounds from its config.
+fn mass(a: &FlightLogData, b: &FlightLogData) -> Fig {
+    let mass = both(a, b, "m̂", &|d| {
+        d.adaptive
+            .iter()
+            .map(|x| (x.msg.t_s, x.msg.mass_kg))
+            .collect()
+    });
+    let mass_svg = (mass.len() == 2)
+        .then(|| {
+            let mut c = chart("mass estimate m̂ (eq. 27)", "kg", mass, &[]);
+            for (d, tag, color) in [(a, "A", BLUE), (b, "B", ORANGE)] {
+                if let Some((lo, hi)) = d.meta.get("config_toml").and_then(|t| mass_bounds(t)) {
+                    for (y, which) in [(lo, "min"), (hi, "max")] {
+                        c.hlines.push(HLine {
+                            y,
+                            label: format!("{which} {tag}"),
+                            color,
+                        });
+                    }
+                }
+            }
+            svg::line_chart(&c)
+        })
+        .flatten();
+    fig(
+        "mass",
+        "m̂ of both flights with each one's projection bounds",
+        mass_svg,
+        ONLY_ONE,
+    )
 }
 
 /// Figure ids of the comparison (for `--png`), with their SVGs; missing ones left out.

@@ -23,7 +23,15 @@ pub(super) fn figures(d: &FlightLogData) -> Vec<Fig> {
 /// The 3-D track, each axis of the position and the attitude against its reference, and
 /// their errors (Figs. 5–7, 13, 14, 16).
 fn tracking(d: &FlightLogData, marks: &[f64]) -> Vec<Fig> {
-    let mut figs = Vec::new();
+    let mut figs = vec![track3d(d)];
+    figs.extend(position(d, marks));
+    figs.extend(attitude(d, marks));
+    figs
+}
+
+/// The 3-D track against the reference (Figs. 5, 13): the plant's truth in a SITL log, the
+/// estimate otherwise.
+fn track3d(d: &FlightLogData) -> Fig {
     let est = &d.estimate;
     let refs = &d.reference;
     let truth = &d.sitl_truth;
@@ -61,7 +69,7 @@ fn tracking(d: &FlightLogData, marks: &[f64]) -> Vec<Fig> {
         });
     }
     let tracks: Vec<Series3> = tracks.into_iter().filter(|t| !t.pts.is_empty()).collect();
-    figs.push(fig(
+    fig(
         "track3d",
         "3-D track against the reference (paper Figs. 5, 13), isometric view",
         if tracks.len() == 2 {
@@ -70,7 +78,17 @@ fn tracking(d: &FlightLogData, marks: &[f64]) -> Vec<Fig> {
             None
         },
         "the position or the reference is not recorded in this log",
-    ));
+    )
+}
+
+/// Each axis of the position against the reference (and the truth in a SITL log), and the
+/// position error e1 of eq. (20) (Figs. 6, 14).
+fn position(d: &FlightLogData, marks: &[f64]) -> Vec<Fig> {
+    let mut figs = Vec::new();
+    let est = &d.estimate;
+    let refs = &d.reference;
+    let truth = &d.sitl_truth;
+    let has_truth = !truth.is_empty();
 
     // Positions and errors (Figs. 6, 14).
     for (k, axis) in ["x", "y", "z"].iter().enumerate() {
@@ -137,6 +155,14 @@ fn tracking(d: &FlightLogData, marks: &[f64]) -> Vec<Fig> {
         )),
         NOT_RECORDED,
     ));
+    figs
+}
+
+/// The z-x-y Euler angles (eq. 1) against the setpoint sent, and the attitude errors e3, e5,
+/// e7 of eqs. (21)–(22) (Figs. 7, 16).
+fn attitude(d: &FlightLogData, marks: &[f64]) -> Vec<Fig> {
+    let mut figs = Vec::new();
+    let est = &d.estimate;
 
     // Euler angles and errors (Figs. 7, 16).
     for (k, name) in ["roll φ", "pitch θ", "yaw ψ"].iter().enumerate() {
@@ -185,7 +211,6 @@ fn tracking(d: &FlightLogData, marks: &[f64]) -> Vec<Fig> {
         )),
         NOT_RECORDED,
     ));
-
     figs
 }
 

@@ -407,116 +407,177 @@ pub struct Series3 {
 /// An oblique (isometric) view of 3-D tracks with the bounding box's floor and axes drawn;
 /// `None` if no track has a finite point.
 pub fn track3d(title: &str, tracks: &[Series3]) -> Option<String> {
-    let fin: Vec<[f64; 3]> = tracks
-        .iter()
-        .flat_map(|t| t.pts.iter().copied())
-        .filter(|p| p.iter().all(|v| v.is_finite()))
-        .collect();
-    if fin.is_empty() {
-        return None;
-    }
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for p in &fin {
-        for k in 0..3 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
-        }
-    }
-    for k in 0..3 {
-        if hi[k] - lo[k] < 0.05 {
-            let c = (hi[k] + lo[k]) / 2.0;
-            lo[k] = c - 0.025;
-            hi[k] = c + 0.025;
-        }
-    }
-    // Isometric: x to the lower right, y to the upper right, z up (world z-up, DESIGN.md).
-    let (c30, s30) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
-    let proj = |p: [f64; 3]| (p[0] * c30 - p[1] * c30, -(p[2]) - p[0] * s30 - p[1] * s30);
-    let corners: Vec<(f64, f64)> = (0..8)
-        .map(|i| {
-            proj([
-                if i & 1 == 0 { lo[0] } else { hi[0] },
-                if i & 2 == 0 { lo[1] } else { hi[1] },
-                if i & 4 == 0 { lo[2] } else { hi[2] },
-            ])
-        })
-        .collect();
-    let (u0, u1, v0, v1) = corners.iter().fold(
-        (
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-        ),
-        |(a, b, c, d), (u, v)| (a.min(*u), b.max(*u), c.min(*v), d.max(*v)),
-    );
     let (w, h) = (W, 420.0);
-    let s = ((w - 60.0) / (u1 - u0)).min((h - 70.0) / (v1 - v0));
-    let ox = 30.0 + ((w - 60.0) - s * (u1 - u0)) / 2.0;
-    let oy = 40.0 + ((h - 70.0) - s * (v1 - v0)) / 2.0;
-    let to_px = |p: [f64; 3]| {
-        let (u, v) = proj(p);
-        (ox + (u - u0) * s, oy + (v - v0) * s)
-    };
+    let view = IsoView::fit(tracks, w, h)?;
     let mut o = String::new();
     frame(&mut o, title, w, h);
-    // Floor of the box and the vertical edges at its near corners.
-    let floor = [
-        [lo[0], lo[1], lo[2]],
-        [hi[0], lo[1], lo[2]],
-        [hi[0], hi[1], lo[2]],
-        [lo[0], hi[1], lo[2]],
-    ];
-    let mut d = String::new();
-    for p in floor.iter().chain(std::iter::once(&floor[0])) {
-        let (x, y) = to_px(*p);
-        let _ = write!(d, "{x:.1},{y:.1} ");
-    }
-    let _ = write!(
-        o,
-        r##"<polyline fill="#f4f4f4" stroke="#aaaaaa" points="{}"/>"##,
-        d.trim_end()
-    );
-    for c in &floor {
-        let (x0, y0) = to_px(*c);
-        let (x1, y1) = to_px([c[0], c[1], hi[2]]);
-        let _ = write!(
-            o,
-            r##"<line x1="{x0:.1}" y1="{y0:.1}" x2="{x1:.1}" y2="{y1:.1}" stroke="#dddddd"/>"##
-        );
-    }
-    // Axis labels with the ranges.
-    let label = |o: &mut String, p: [f64; 3], text: String| {
-        let (x, y) = to_px(p);
-        let _ = write!(
-            o,
-            r##"<text x="{x:.1}" y="{y:.1}" fill="#555555">{}</text>"##,
-            esc(&text)
-        );
-    };
-    label(
-        &mut o,
-        [hi[0], lo[1], lo[2]],
-        format!("x {:.2}…{:.2} m", lo[0], hi[0]),
-    );
-    label(
-        &mut o,
-        [lo[0], hi[1], lo[2]],
-        format!("y {:.2}…{:.2} m", lo[1], hi[1]),
-    );
-    label(
-        &mut o,
-        [lo[0], lo[1], hi[2]],
-        format!("z {:.2}…{:.2} m", lo[2], hi[2]),
-    );
+    view.box_svg(&mut o);
     for t in tracks {
+        view.track_svg(&mut o, t);
+    }
+    let mut lx = 30.0;
+    for t in tracks {
+        let _ = write!(
+            o,
+            r#"<line x1="{lx:.1}" y1="{y:.1}" x2="{x2:.1}" y2="{y:.1}" stroke="{c}" stroke-width="2"/><text x="{tx:.1}" y="{ty:.1}">{n}</text>"#,
+            y = h - 14.0,
+            x2 = lx + 16.0,
+            c = t.color,
+            tx = lx + 20.0,
+            ty = h - 10.0,
+            n = esc(&t.name)
+        );
+        lx += 40.0 + 6.5 * t.name.chars().count() as f64;
+    }
+    o.push_str("</svg>");
+    Some(o)
+}
+
+/// Isometric: x to the lower right, y to the upper right, z up (world z-up, DESIGN.md).
+fn iso_proj(p: [f64; 3]) -> (f64, f64) {
+    let (c30, s30) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+    (p[0] * c30 - p[1] * c30, -(p[2]) - p[0] * s30 - p[1] * s30)
+}
+
+/// [`track3d`]'s view: the tracks' bounding box, projected and scaled into the figure.
+struct IsoView {
+    lo: [f64; 3],
+    hi: [f64; 3],
+    /// The projected box's top-left corner, the scale (px per m) and the pixel origin.
+    u0: f64,
+    v0: f64,
+    s: f64,
+    ox: f64,
+    oy: f64,
+}
+
+impl IsoView {
+    /// The view of every finite point of `tracks` in a `w` × `h` figure (each side of the
+    /// box at least 5 cm); `None` without a finite point.
+    fn fit(tracks: &[Series3], w: f64, h: f64) -> Option<Self> {
+        let fin: Vec<[f64; 3]> = tracks
+            .iter()
+            .flat_map(|t| t.pts.iter().copied())
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+            .collect();
+        if fin.is_empty() {
+            return None;
+        }
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in &fin {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        for k in 0..3 {
+            if hi[k] - lo[k] < 0.05 {
+                let c = (hi[k] + lo[k]) / 2.0;
+                lo[k] = c - 0.025;
+                hi[k] = c + 0.025;
+            }
+        }
+        let corners: Vec<(f64, f64)> = (0..8)
+            .map(|i| {
+                iso_proj([
+                    if i & 1 == 0 { lo[0] } else { hi[0] },
+                    if i & 2 == 0 { lo[1] } else { hi[1] },
+                    if i & 4 == 0 { lo[2] } else { hi[2] },
+                ])
+            })
+            .collect();
+        let (u0, u1, v0, v1) = corners.iter().fold(
+            (
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+            ),
+            |(a, b, c, d), (u, v)| (a.min(*u), b.max(*u), c.min(*v), d.max(*v)),
+        );
+        let s = ((w - 60.0) / (u1 - u0)).min((h - 70.0) / (v1 - v0));
+        Some(Self {
+            lo,
+            hi,
+            u0,
+            v0,
+            s,
+            ox: 30.0 + ((w - 60.0) - s * (u1 - u0)) / 2.0,
+            oy: 40.0 + ((h - 70.0) - s * (v1 - v0)) / 2.0,
+        })
+    }
+
+    fn to_px(&self, p: [f64; 3]) -> (f64, f64) {
+        let (u, v) = iso_proj(p);
+        (
+            self.ox + (u - self.u0) * self.s,
+            self.oy + (v - self.v0) * self.s,
+        )
+    }
+
+    /// The box's floor, the vertical edges at its corners and the axis labels with ranges.
+    fn box_svg(&self, o: &mut String) {
+        let (lo, hi) = (self.lo, self.hi);
+        // Floor of the box and the vertical edges at its near corners.
+        let floor = [
+            [lo[0], lo[1], lo[2]],
+            [hi[0], lo[1], lo[2]],
+            [hi[0], hi[1], lo[2]],
+            [lo[0], hi[1], lo[2]],
+        ];
+        let mut d = String::new();
+        for p in floor.iter().chain(std::iter::once(&floor[0])) {
+            let (x, y) = self.to_px(*p);
+            let _ = write!(d, "{x:.1},{y:.1} ");
+        }
+        let _ = write!(
+            o,
+            r##"<polyline fill="#f4f4f4" stroke="#aaaaaa" points="{}"/>"##,
+            d.trim_end()
+        );
+        for c in &floor {
+            let (x0, y0) = self.to_px(*c);
+            let (x1, y1) = self.to_px([c[0], c[1], hi[2]]);
+            let _ = write!(
+                o,
+                r##"<line x1="{x0:.1}" y1="{y0:.1}" x2="{x1:.1}" y2="{y1:.1}" stroke="#dddddd"/>"##
+            );
+        }
+        // Axis labels with the ranges.
+        let label = |o: &mut String, p: [f64; 3], text: String| {
+            let (x, y) = self.to_px(p);
+            let _ = write!(
+                o,
+                r##"<text x="{x:.1}" y="{y:.1}" fill="#555555">{}</text>"##,
+                esc(&text)
+            );
+        };
+        label(
+            o,
+            [hi[0], lo[1], lo[2]],
+            format!("x {:.2}…{:.2} m", lo[0], hi[0]),
+        );
+        label(
+            o,
+            [lo[0], hi[1], lo[2]],
+            format!("y {:.2}…{:.2} m", lo[1], hi[1]),
+        );
+        label(
+            o,
+            [lo[0], lo[1], hi[2]],
+            format!("z {:.2}…{:.2} m", lo[2], hi[2]),
+        );
+    }
+
+    /// One track as polylines, broken where it is not finite.
+    fn track_svg(&self, o: &mut String, t: &Series3) {
         let pts2: Vec<(f64, f64)> = t
             .pts
             .iter()
             .map(|p| {
                 if p.iter().all(|v| v.is_finite()) {
-                    to_px(*p)
+                    self.to_px(*p)
                 } else {
                     (f64::NAN, f64::NAN)
                 }
@@ -550,27 +611,11 @@ pub fn track3d(title: &str, tracks: &[Series3]) -> Option<String> {
                     last = p;
                 }
             } else {
-                emit(&mut d, &mut o);
+                emit(&mut d, o);
             }
         }
-        emit(&mut d, &mut o);
+        emit(&mut d, o);
     }
-    let mut lx = 30.0;
-    for t in tracks {
-        let _ = write!(
-            o,
-            r#"<line x1="{lx:.1}" y1="{y:.1}" x2="{x2:.1}" y2="{y:.1}" stroke="{c}" stroke-width="2"/><text x="{tx:.1}" y="{ty:.1}">{n}</text>"#,
-            y = h - 14.0,
-            x2 = lx + 16.0,
-            c = t.color,
-            tx = lx + 20.0,
-            ty = h - 10.0,
-            n = esc(&t.name)
-        );
-        lx += 40.0 + 6.5 * t.name.chars().count() as f64;
-    }
-    o.push_str("</svg>");
-    Some(o)
 }
 
 /// Events on a time axis, one row per level, and `bands` (t_from, t_to, level, text) for
