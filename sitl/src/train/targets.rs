@@ -65,15 +65,20 @@ pub fn sample_target(cfg: &EnvConfig, geom: &ArmGeometry, rng: &mut Rng) -> ([f6
             lerp(cfg.joint1_rad, rng.uniform()),
             lerp(cfg.joint2_rad, rng.uniform()),
         ];
-        let p = geom.forward(JointAngles::new(q[0], q[1]));
-        let r = p.ee_xz_m[0].hypot(p.ee_xz_m[1]);
-        if p.elbow_xz_m[1] <= 0.0
-            && p.ee_xz_m[1] <= cfg.target_max_z_m
-            && r >= cfg.target_min_reach_m
-        {
-            return (p.ee_xz_m, q);
+        if let Some(ee) = acceptable(cfg, geom, q) {
+            return (ee, q);
         }
     }
+}
+
+/// The end effector (x_ed, z_ed) at `q` if it makes a target: the elbow not above the
+/// shoulder, the end effector at most `target_max_z_m` high and at least
+/// `target_min_reach_m` from the shoulder.
+fn acceptable(cfg: &EnvConfig, geom: &ArmGeometry, q: [f64; 2]) -> Option<[f64; 2]> {
+    let p = geom.forward(JointAngles::new(q[0], q[1]));
+    let r = p.ee_xz_m[0].hypot(p.ee_xz_m[1]);
+    (p.elbow_xz_m[1] <= 0.0 && p.ee_xz_m[1] <= cfg.target_max_z_m && r >= cfg.target_min_reach_m)
+        .then_some(p.ee_xz_m)
 }
 
 /// A training target as `cfg.target_sampling` says (the evaluation uses [`sample_target`]).
@@ -99,13 +104,8 @@ pub fn sample_training_target(
         if cfg.clamp_joints(q) != q {
             continue;
         }
-        let p = geom.forward(JointAngles::new(q[0], q[1]));
-        let r = p.ee_xz_m[0].hypot(p.ee_xz_m[1]);
-        if p.elbow_xz_m[1] <= 0.0
-            && p.ee_xz_m[1] <= cfg.target_max_z_m
-            && r >= cfg.target_min_reach_m
-        {
-            return (p.ee_xz_m, q);
+        if let Some(ee) = acceptable(cfg, geom, q) {
+            return (ee, q);
         }
     }
 }
