@@ -454,8 +454,7 @@ fn record(
 
 /// The command thread's answers (to the supervisor) and the link's events (to the log).
 fn outcomes(sh: &mut Shell, k: &mut Kept, now: Stamp) {
-    let answers: Vec<CmdOutcome> = sh.ev_rx.try_iter().collect();
-    for (level, text, command, ok) in answers {
+    while let Ok((level, text, command, ok)) = sh.ev_rx.try_recv() {
         if level >= Level::Error {
             sh.report.errors.push(text.clone());
         }

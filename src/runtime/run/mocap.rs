@@ -14,6 +14,7 @@ use super::{RunError, RunOptions, RunReport};
 use crate::config::Config;
 use crate::estimate::MocapSample as EstSample;
 use crate::io::natnet::error::PacketCounters;
+use crate::io::natnet::pose::MocapSample;
 use crate::io::natnet::{NatNetClient, Received};
 use crate::log::record::BodyPose;
 use crate::log::{Event, Level, LogSender};
@@ -24,11 +25,7 @@ use crate::time::Stamp;
 
 /// The vehicle in a received frame: for the estimator (tracked poses only, stamped at
 /// mid-exposure) and for the EKF (tracked or not, with Motive's marker error).
-fn vehicle_sample(
-    natnet: &NatNetClient,
-    r: &Received,
-) -> (Option<EstSample>, Option<VisionSample>) {
-    let s = natnet.sample(r);
+fn vehicle_sample(s: &MocapSample) -> (Option<EstSample>, Option<VisionSample>) {
     // Without Motive's clock rate the arrival is the best stamp there is.
     let capture = s.capture.unwrap_or(s.arrival);
     match &s.vehicle {
@@ -158,7 +155,7 @@ impl MocapIntake {
             report.frames_rx += 1;
             if !self.pacer.admit(r.frame.frame_number) {
                 // A frame between ticks: the estimator takes it, the loop does not tick.
-                match vehicle_sample(natnet, r).0 {
+                match vehicle_sample(&natnet.sample(r)).0 {
                     Some(s) => {
                         companion.observe(&s);
                         if companion.mocap_last() == Some(s.stamp) {
@@ -226,7 +223,8 @@ impl MocapIntake {
             }
             report.mocap_arrival_implausible = stamps_off;
         }
-        let (sample, vision) = vehicle_sample(natnet, r);
+        // One decode of the frame's bodies for the warnings, the estimator and the EKF.
+        let (sample, vision) = vehicle_sample(&s);
         if sample.is_none() {
             self.untracked += 1;
         }
