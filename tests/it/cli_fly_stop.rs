@@ -139,12 +139,13 @@ fn fly_and_stop(
         .spawn()
         .unwrap();
     let reap = KillOnPanic(i32::try_from(child.id()).unwrap());
-    // Airborne: 0.8 m up (the preflight, engage and a 3 s climb).
+    // Stopped in the hover, not the climb: within 5 cm of the 1 m take-off height (the
+    // preflight, engage and a 3 s climb).
     let until = Instant::now() + Duration::from_secs(30);
-    while w.height_armed().0 < 0.8 {
+    while w.height_armed().0 < 0.95 {
         assert!(
             Instant::now() < until,
-            "never airborne: {:?}",
+            "never reached the hover: {:?}",
             w.height_armed()
         );
         assert!(
@@ -153,7 +154,6 @@ fn fly_and_stop(
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    std::thread::sleep(Duration::from_millis(500));
     before_stop();
     let pid = i32::try_from(child.id()).unwrap();
     // SAFETY: signalling our own child process.

@@ -326,6 +326,9 @@ fn child_writes_ticks_until_killed() {
         let mut t = tick(seq);
         t.stamp = clock.now();
         tx.tick(&t).unwrap();
+        // The parent kills on a tick count, not on the wall clock.
+        println!("TICK {seq}");
+        std::io::stdout().flush().unwrap();
         // Pace to 120 Hz without drift.
         let next = start + Duration::from_secs_f64((seq + 1) as f64 / 120.0);
         std::thread::sleep(next.saturating_duration_since(Instant::now()));
@@ -373,8 +376,16 @@ fn a_killed_writer_loses_at_most_the_last_second_once() {
         l.trim_end().ends_with("READY")
     });
     assert!(ready, "child never got ready; it said {seen:?}");
-    // 2.7 s: not a multiple of the 0.5 s flush interval, so the kill lands mid-interval.
-    std::thread::sleep(Duration::from_millis(2700));
+    // Killed after the 324th tick (2.7 s of ticks): not a multiple of the 0.5 s flush
+    // interval, so the kill lands mid-interval however long the machine took to get there.
+    // (`by_ref`: the pipe stays open until the kill; a closed one would end the child in a
+    // print panic that unwinds, flushes and closes the log cleanly.)
+    let reached = lines.by_ref().map_while(Result::ok).any(|l| {
+        l.strip_prefix("TICK ")
+            .and_then(|n| n.trim().parse::<u32>().ok())
+            >= Some(323)
+    });
+    assert!(reached, "the child stopped before its 324th tick");
     let kill_unix_ns = unix_now_ns();
     child.kill().unwrap(); // SIGKILL on Unix: no destructor, no flush, no footer
     child.wait().unwrap();

@@ -25,6 +25,34 @@ fn mcap_in(d: &Path) -> Option<PathBuf> {
         .find(|p| p.extension().is_some_and(|x| x == "mcap"))
 }
 
+/// Wait until the flight log `child` is writing under `d` shows `what` (`done`) as read back
+/// from disk — a truncated file reads up to its last flush — and return its path. Panics,
+/// naming `what`, if `child` exits first or 120 s pass.
+fn wait_for_log(
+    d: &Path,
+    child: &mut std::process::Child,
+    what: &str,
+    done: impl Fn(&reader::FlightLogData) -> bool,
+) -> PathBuf {
+    let started = Instant::now();
+    loop {
+        if let Some(path) = mcap_in(d)
+            && reader::read_file(&path).is_ok_and(|data| done(&data))
+        {
+            return path;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("osprey sitl ended ({status}) before its log showed {what}");
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "no {what} in the log under {} after 120 s",
+            d.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 fn num(v: &Value, k: &str) -> f64 {
     v[k].as_f64()
         .unwrap_or_else(|| panic!("{k} not a number in {v}"))
@@ -141,13 +169,13 @@ fn a_wire_sitl_killed_mid_flight_leaves_a_log_that_reads_back_to_within_a_second
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    // Wait for the log to appear (connection done), then fly 3.3 s of it.
-    let started = Instant::now();
-    while mcap_in(&d).is_none() && started.elapsed() < Duration::from_secs(60) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let path = mcap_in(&d).expect("the log appeared");
-    std::thread::sleep(Duration::from_millis(3300));
+    // Killed once 3.3 s of flight (396 ticks at 120 Hz) has reached the disk, whatever the
+    // machine's load did to the wall time that took. The kill then lands just after a
+    // flush; the worst phase (mid-interval) is flight_log's
+    // a_killed_writer_loses_at_most_the_last_second.
+    let path = wait_for_log(&d, &mut child, "396 ticks on disk", |data| {
+        data.count("/timing") >= 396
+    });
     let kill_unix_ns = unix_now_ns();
     child.kill().unwrap(); // SIGKILL: no destructor, no flush, no footer
     child.wait().unwrap();
@@ -183,7 +211,7 @@ fn a_wire_sitl_killed_mid_flight_leaves_a_log_that_reads_back_to_within_a_second
 #[test]
 fn given_a_wire_flight_when_sigterm_arrives_then_the_companion_lands_disarms_and_reports() {
     let d = dir("sigterm");
-    let child = Command::new(env!("CARGO_BIN_EXE_osprey"))
+    let mut child = Command::new(env!("CARGO_BIN_EXE_osprey"))
         .args([
             "sitl",
             "--realtime",
@@ -197,12 +225,12 @@ fn given_a_wire_flight_when_sigterm_arrives_then_the_companion_lands_disarms_and
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let started = Instant::now();
-    while mcap_in(&d).is_none() && started.elapsed() < Duration::from_secs(60) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    // 7 s of flight: take-off (5 s) done, hovering at 1 m.
-    std::thread::sleep(Duration::from_millis(7000));
+    // Stopped in the hover, as the log on disk shows: the take-off to 1 m done, and past the
+    // first pick at 10 s (1300 ticks at 120 Hz), so the scenario's pick-and-drop check has a
+    // step to judge and the run can pass it.
+    wait_for_log(&d, &mut child, "1300 ticks, hovering at 1 m", |data| {
+        data.count("/timing") >= 1300 && data.estimate.iter().any(|e| e.msg.pos_w_m.z > 0.95)
+    });
     // SAFETY: sending a signal to our own child by its pid.
     let rc = unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
     assert_eq!(rc, 0);
