@@ -35,16 +35,13 @@ use std::io::Write as _;
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use super::lockstep::{FrameLink, Lockstep};
 use super::proxy::Relay;
 use super::sensors::{SensorNoise, Sensors};
 use super::{Firmware, FirmwareError};
 use crate::fc::plant_vehicle::PlantVehicle;
-use crate::fc::vehicle::{ThrustCommand, Vehicle, VehicleCommand};
 use crate::plant::PlantState;
 
 /// The physics frame, s: ArduPilot's default SIM_RATE_HZ (1200).
@@ -136,21 +133,11 @@ struct JsonLink {
 /// 2 s answer timeout: 6 s of silence).
 const SILENT_FRAMES_GONE: u32 = 3;
 
-struct Idle {
-    stop: Arc<AtomicBool>,
-    handle: JoinHandle<Result<(JsonLink, f64), FirmwareError>>,
-}
-
 pub struct ArdupilotSitl {
     child: Option<Child>,
-    link: Option<JsonLink>,
-    idle: Option<Idle>,
-    offset_s: f64,
+    /// The plant, stepped at every JSON frame (ArduPilot's clock offset, its idle phase).
+    lockstep: Lockstep<JsonLink>,
     relay: Relay,
-    vehicle: PlantVehicle,
-    now_s: f64,
-    next_frame_s: f64,
-    stats: ArdupilotStats,
     run_dir: PathBuf,
 }
 
@@ -303,101 +290,34 @@ impl ArdupilotSitl {
             t += FRAME_S;
             link.reply(t, &at_rest)?;
         }
-        let stop = Arc::new(AtomicBool::new(false));
-        let handle = {
-            let stop = stop.clone();
-            std::thread::Builder::new()
-                .name("ardupilot-idle".into())
-                .spawn(move || idle(link, t, at_rest, &stop))
-                .map_err(io("start ArduPilot's idle stepper"))?
-        };
+        let lockstep = Lockstep::start("ArduPilot", link, t, FRAME_S, vehicle)?;
         Ok(Self {
             child: me,
-            link: None,
-            idle: Some(Idle { stop, handle }),
-            offset_s: 0.0,
+            lockstep,
             relay,
-            vehicle,
-            now_s: 0.0,
-            next_frame_s: FRAME_S,
-            stats: ArdupilotStats::default(),
             run_dir: opts.run_dir.clone(),
         })
     }
 
     pub fn stats(&self) -> &ArdupilotStats {
-        &self.stats
-    }
-
-    fn take_link(&mut self) -> Result<(), FirmwareError> {
-        if let Some(idle) = self.idle.take() {
-            idle.stop.store(true, Ordering::Release);
-            let (link, t) = idle
-                .handle
-                .join()
-                .map_err(|_| FirmwareError::Exited("ArduPilot's idle stepper panicked".into()))??;
-            self.offset_s = t;
-            self.link = Some(link);
-        }
-        Ok(())
-    }
-
-    fn step_plant_to(&mut self, t: f64) {
-        let dt = t - self.now_s;
-        if dt > 1e-12 {
-            let m = self.link.as_ref().map_or([0.0; 4], |l| l.motors_rad_s);
-            let cmd = VehicleCommand {
-                q_ned_frd: self.vehicle.attitude_ned_frd(),
-                thrust: ThrustCommand::Motors(m),
-            };
-            self.vehicle.step(&cmd, dt);
-        }
-        self.now_s = self.now_s.max(t);
+        self.lockstep.stats()
     }
 }
 
 impl Firmware for ArdupilotSitl {
     fn time_s(&self) -> f64 {
-        self.now_s
+        self.lockstep.time_s()
     }
 
     fn advance_to(&mut self, to_s: f64) -> Result<(), FirmwareError> {
-        if !(to_s.is_finite() && to_s + 1e-12 >= self.now_s) {
-            return Err(FirmwareError::Clock {
-                now_s: self.now_s,
-                to_s,
-            });
-        }
-        self.take_link()?;
-        while self.next_frame_s <= to_s + 1e-12 {
-            let t = self.next_frame_s;
-            // ArduPilot's outputs for the last state, then the plant one frame on, then the
-            // state back: one frame per reply.
-            if let Some(link) = self.link.as_mut() {
-                link.receive_outputs()?;
-            }
-            self.step_plant_to(t);
-            let state = *self.vehicle.plant().state();
-            let offset = self.offset_s;
-            if let Some(link) = self.link.as_mut() {
-                link.reply(t + offset, &state)?;
-                let keep = self.stats.keepalive_steps;
-                self.stats = ArdupilotStats {
-                    keepalive_steps: keep,
-                    ..link.stats.clone()
-                };
-            }
-            self.next_frame_s = t + FRAME_S;
-        }
-        self.step_plant_to(to_s);
-        self.relay.set_time(self.now_s);
+        self.lockstep.advance_to(to_s)?;
+        self.relay.set_time(self.lockstep.time_s());
         Ok(())
     }
 
     fn keepalive_step(&mut self) -> Result<(), FirmwareError> {
-        let to = self.next_frame_s;
-        self.advance_to(to)?;
-        self.stats.keepalive_steps += 1;
+        self.lockstep.keepalive_step()?;
+        self.relay.set_time(self.lockstep.time_s());
         Ok(())
     }
 
@@ -406,15 +326,48 @@ impl Firmware for ArdupilotSitl {
     }
 
     fn vehicle(&self) -> &PlantVehicle {
-        &self.vehicle
+        self.lockstep.vehicle()
     }
 
     fn vehicle_mut(&mut self) -> &mut PlantVehicle {
-        &mut self.vehicle
+        self.lockstep.vehicle_mut()
     }
 
     fn run_dir(&self) -> &Path {
         &self.run_dir
+    }
+}
+
+impl FrameLink for JsonLink {
+    type Stats = ArdupilotStats;
+
+    /// ArduPilot's outputs for the last state, before the plant moves one frame on: one
+    /// frame per reply.
+    fn before_frame(&mut self) -> Result<(), FirmwareError> {
+        self.receive_outputs()
+    }
+
+    fn after_frame(&mut self, t_fw: f64, state: &PlantState) -> Result<(), FirmwareError> {
+        self.reply(t_fw, state)
+    }
+
+    /// At rest whatever ArduPilot asks (it is disarmed; its outputs are only read to keep
+    /// the frames paired).
+    fn idle_frame(&mut self, t_fw: f64, at_rest: &PlantState) -> Result<(), FirmwareError> {
+        self.receive_outputs()?;
+        self.motors_rad_s = [0.0; 4];
+        self.reply(t_fw, at_rest)
+    }
+
+    fn motors_rad_s(&self) -> [f64; 4] {
+        self.motors_rad_s
+    }
+
+    fn stats(&self, keepalive_steps: u64) -> ArdupilotStats {
+        ArdupilotStats {
+            keepalive_steps,
+            ..self.stats.clone()
+        }
     }
 }
 
@@ -523,29 +476,6 @@ fn panicked(log: &Path) -> Option<String> {
 /// in, the gyros count from about 15 s, so arming is possible from about 25 s).
 pub const PREROLL_S: f64 = 40.0;
 
-/// ArduPilot stepped on the plant at rest from its clock `t` (past the pre-roll) at the wall
-/// clock's pace until `stop`.
-fn idle(
-    mut link: JsonLink,
-    mut t: f64,
-    at_rest: PlantState,
-    stop: &AtomicBool,
-) -> Result<(JsonLink, f64), FirmwareError> {
-    let start = Instant::now() - Duration::from_secs_f64(t);
-    while !stop.load(Ordering::Acquire) {
-        link.receive_outputs()?;
-        link.motors_rad_s = [0.0; 4];
-        t += FRAME_S;
-        link.reply(t, &at_rest)?;
-        let due = start + Duration::from_secs_f64(t);
-        let now = Instant::now();
-        if due > now {
-            std::thread::sleep(due - now);
-        }
-    }
-    Ok((link, t))
-}
-
 impl Drop for ArdupilotSitl {
     fn drop(&mut self) {
         // ArduPilot ignores SIGTERM while it waits for physics: SIGKILL.
@@ -553,10 +483,7 @@ impl Drop for ArdupilotSitl {
             let _ = c.kill();
             let _ = c.wait();
         }
-        if let Some(idle) = self.idle.take() {
-            idle.stop.store(true, Ordering::Release);
-            let _ = idle.handle.join();
-        }
+        // (The idle stepper, if it still runs, stops as the lockstep drops, after this.)
     }
 }
 

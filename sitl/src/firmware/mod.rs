@@ -14,6 +14,7 @@
 //! from firmware code: Osprey starts the user's binary and speaks its simulator protocol.
 
 pub mod ardupilot;
+mod lockstep;
 pub mod proxy;
 pub mod px4;
 pub mod sensors;

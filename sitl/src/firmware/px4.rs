@@ -25,9 +25,6 @@ use std::io::Write;
 use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use ::mavlink::dialects::ardupilotmega::{
@@ -35,11 +32,11 @@ use ::mavlink::dialects::ardupilotmega::{
 };
 use ::mavlink::{MavHeader, MavlinkReader, Message};
 
+use super::lockstep::{FrameLink, Lockstep};
 use super::proxy::Relay;
 use super::sensors::{SensorNoise, Sensors};
 use super::{Firmware, FirmwareError};
 use crate::fc::plant_vehicle::PlantVehicle;
-use crate::fc::vehicle::{ThrustCommand, Vehicle, VehicleCommand};
 use crate::plant::PlantState;
 
 /// PX4's sensor period in lockstep (the IMU rate of its Gazebo models), s.
@@ -162,24 +159,13 @@ struct HilLink {
 }
 
 /// The idle thread: PX4 stepped at the wall clock's pace on the plant at rest.
-struct Idle {
-    stop: Arc<AtomicBool>,
-    handle: JoinHandle<Result<(HilLink, f64), FirmwareError>>,
-}
-
 /// PX4 running, connected, and the plant it flies.
 pub struct Px4Sitl {
     child: Option<Child>,
     instance: u32,
-    link: Option<HilLink>,
-    idle: Option<Idle>,
-    /// PX4's clock at the world's t = 0 (the idle time before the first step), s.
-    offset_s: f64,
+    /// The plant, stepped at every HIL_SENSOR instant (PX4's clock offset, its idle phase).
+    lockstep: Lockstep<HilLink>,
     relay: Relay,
-    vehicle: PlantVehicle,
-    now_s: f64,
-    next_hil_s: f64,
-    stats: Px4Stats,
     run_dir: PathBuf,
 }
 
@@ -322,44 +308,14 @@ impl Px4Sitl {
         // Until the world's first step PX4 runs on the wall clock's pace with the vehicle at
         // rest: it boots, and its MAVLink link answers the companion's handshake (in
         // lockstep its threads wait on the simulator's time).
-        let at_rest = *vehicle.plant().state();
-        let stop = Arc::new(AtomicBool::new(false));
-        let handle = {
-            let stop = stop.clone();
-            std::thread::Builder::new()
-                .name("px4-idle".into())
-                .spawn(move || idle(link, at_rest, &stop))
-                .map_err(io("start PX4's idle stepper"))?
-        };
+        let lockstep = Lockstep::start("PX4", link, 0.0, HIL_STEP_S, vehicle)?;
         Ok(Self {
             child: me_child,
             instance,
-            link: None,
-            idle: Some(Idle { stop, handle }),
-            offset_s: 0.0,
+            lockstep,
             relay,
-            vehicle,
-            now_s: 0.0,
-            next_hil_s: HIL_STEP_S,
-            stats: Px4Stats::default(),
             run_dir: opts.run_dir.clone(),
         })
-    }
-
-    /// End the idle phase: PX4's clock at that instant becomes the world's t = 0.
-    fn take_link(&mut self) -> Result<&mut HilLink, FirmwareError> {
-        if let Some(idle) = self.idle.take() {
-            idle.stop.store(true, Ordering::Release);
-            let (link, px4_t) = idle
-                .handle
-                .join()
-                .map_err(|_| FirmwareError::Exited("PX4's idle stepper panicked".into()))??;
-            self.offset_s = px4_t;
-            self.link = Some(link);
-        }
-        self.link
-            .as_mut()
-            .ok_or_else(|| FirmwareError::Exited("PX4's simulator link is gone".into()))
     }
 
     pub fn instance(&self) -> u32 {
@@ -380,74 +336,67 @@ impl Px4Sitl {
     }
 
     pub fn stats(&self) -> &Px4Stats {
-        &self.stats
+        self.lockstep.stats()
     }
 
     pub fn time_s(&self) -> f64 {
-        self.now_s
+        self.lockstep.time_s()
     }
 
     pub fn vehicle(&self) -> &PlantVehicle {
-        &self.vehicle
+        self.lockstep.vehicle()
     }
 
     pub fn vehicle_mut(&mut self) -> &mut PlantVehicle {
-        &mut self.vehicle
+        self.lockstep.vehicle_mut()
     }
 
     /// Move the world to `to_s`: the plant on the last motor command, and a sensor
     /// exchange with PX4 at every 4 ms instant on the way.
     pub fn advance_to(&mut self, to_s: f64) -> Result<(), FirmwareError> {
-        if !(to_s.is_finite() && to_s + 1e-12 >= self.now_s) {
-            return Err(FirmwareError::Clock {
-                now_s: self.now_s,
-                to_s,
-            });
-        }
-        self.take_link()?;
-        while self.next_hil_s <= to_s + 1e-12 {
-            let t = self.next_hil_s;
-            self.step_plant_to(t);
-            let state = *self.vehicle.plant().state();
-            let offset = self.offset_s;
-            if let Some(link) = self.link.as_mut() {
-                link.exchange(t + offset, &state)?;
-                let keep = self.stats.keepalive_steps;
-                self.stats = Px4Stats {
-                    keepalive_steps: keep,
-                    ..link.stats.clone()
-                };
-            }
-            self.next_hil_s = t + HIL_STEP_S;
-        }
-        self.step_plant_to(to_s);
-        self.relay.set_time(self.now_s);
+        self.lockstep.advance_to(to_s)?;
+        self.relay.set_time(self.lockstep.time_s());
         Ok(())
     }
 
     /// One sensor period on, with nobody's answer awaited (see the world's lockstep wait).
     pub fn keepalive_step(&mut self) -> Result<(), FirmwareError> {
-        let to = self.next_hil_s;
-        self.advance_to(to)?;
-        self.stats.keepalive_steps += 1;
+        self.lockstep.keepalive_step()?;
+        self.relay.set_time(self.lockstep.time_s());
         Ok(())
-    }
-
-    fn step_plant_to(&mut self, t: f64) {
-        let dt = t - self.now_s;
-        if dt > 1e-12 {
-            let cmd = VehicleCommand {
-                q_ned_frd: self.vehicle.attitude_ned_frd(),
-                thrust: ThrustCommand::Motors(self.motor_cmd_rad_s()),
-            };
-            self.vehicle.step(&cmd, dt);
-        }
-        self.now_s = self.now_s.max(t);
     }
 
     /// PX4's motor outputs as last applied, rad/s (plant order).
     pub fn motor_cmd_rad_s(&self) -> [f64; 4] {
-        self.link.as_ref().map_or([0.0; 4], |l| l.motors_rad_s)
+        self.lockstep.motors_rad_s()
+    }
+}
+
+impl FrameLink for HilLink {
+    type Stats = Px4Stats;
+
+    fn before_frame(&mut self) -> Result<(), FirmwareError> {
+        // PX4 answered the last HIL_SENSOR before the world moved on.
+        Ok(())
+    }
+
+    fn after_frame(&mut self, t_fw: f64, state: &PlantState) -> Result<(), FirmwareError> {
+        self.exchange(t_fw, state)
+    }
+
+    fn idle_frame(&mut self, t_fw: f64, at_rest: &PlantState) -> Result<(), FirmwareError> {
+        self.exchange(t_fw, at_rest)
+    }
+
+    fn motors_rad_s(&self) -> [f64; 4] {
+        self.motors_rad_s
+    }
+
+    fn stats(&self, keepalive_steps: u64) -> Px4Stats {
+        Px4Stats {
+            keepalive_steps,
+            ..self.stats.clone()
+        }
     }
 }
 
@@ -579,27 +528,6 @@ impl HilLink {
         }
         Ok(())
     }
-}
-
-/// Step PX4 on the plant at rest, one sensor message per 4 ms of wall time, until `stop`.
-/// Returns the link and PX4's clock then.
-fn idle(
-    mut link: HilLink,
-    at_rest: PlantState,
-    stop: &AtomicBool,
-) -> Result<(HilLink, f64), FirmwareError> {
-    let start = Instant::now();
-    let mut t = 0.0;
-    while !stop.load(Ordering::Acquire) {
-        t += HIL_STEP_S;
-        link.exchange(t, &at_rest)?;
-        let due = start + Duration::from_secs_f64(t);
-        let now = Instant::now();
-        if due > now {
-            std::thread::sleep(due - now);
-        }
-    }
-    Ok((link, t))
 }
 
 impl Drop for Px4Sitl {
