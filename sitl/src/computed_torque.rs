@@ -322,10 +322,7 @@ impl PositionController for ComputedTorque {
         dt_s: f64,
     ) -> Result<PositionOutput, ControlError> {
         let r = self.step(state, sp, dt_s);
-        if r.is_err() {
-            self.errors = self.errors.saturating_add(1);
-        }
-        r
+        osprey::control::counted(&mut self.errors, r)
     }
 
     fn mass_estimate_kg(&self) -> Option<f64> {

@@ -262,10 +262,7 @@ impl AttitudeLaw {
                 .ok_or(ControlError::OutOfDomain("roll at ±90°"))?;
             self.step(&angles, &rates, sp, dt_s)
         })();
-        if r.is_err() {
-            self.errors = self.errors.saturating_add(1);
-        }
-        r
+        super::counted(&mut self.errors, r)
     }
 
     /// One step in the paper's coordinates: z-x-y angles and their rates (φ̇, θ̇, ψ̇).
@@ -277,10 +274,7 @@ impl AttitudeLaw {
         dt_s: f64,
     ) -> Result<AttitudeOutput, ControlError> {
         let r = self.step(angles, rates_rad_s, sp, dt_s);
-        if r.is_err() {
-            self.errors = self.errors.saturating_add(1);
-        }
-        r
+        super::counted(&mut self.errors, r)
     }
 
     fn step(

@@ -30,6 +30,15 @@ use nalgebra::{UnitQuaternion, Vector3};
 /// Standard gravity, m/s² (the paper's g).
 pub const GRAVITY_M_S2: f64 = 9.80665;
 
+/// `r` as it is, a refusal counted in `errors`: every law reports how many steps it refused
+/// (the scorecard's and the log's `control errors`).
+pub fn counted<T>(errors: &mut u64, r: Result<T, ControlError>) -> Result<T, ControlError> {
+    if r.is_err() {
+        *errors = errors.saturating_add(1);
+    }
+    r
+}
+
 /// Largest time step a law accepts, s. Longer gaps mean the loop stalled; integrating an
 /// adaptive law across them would be wrong, so the caller must reset or clamp instead.
 pub const MAX_DT_S: f64 = 0.5;

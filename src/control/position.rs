@@ -226,10 +226,7 @@ impl PositionLaw {
         dt_s: f64,
     ) -> Result<PositionOutput, ControlError> {
         let r = self.step(state, sp, dt_s);
-        if r.is_err() {
-            self.errors = self.errors.saturating_add(1);
-        }
-        r
+        super::counted(&mut self.errors, r)
     }
 
     fn step(

@@ -239,10 +239,7 @@ impl PositionController for Backstepping {
         dt_s: f64,
     ) -> Result<PositionOutput, ControlError> {
         let r = self.step(state, sp, dt_s);
-        if r.is_err() {
-            self.errors = self.errors.saturating_add(1);
-        }
-        r
+        crate::control::counted(&mut self.errors, r)
     }
 
     fn mass_estimate_kg(&self) -> Option<f64> {

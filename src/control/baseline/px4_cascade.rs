@@ -429,16 +429,10 @@ impl PositionController for Px4Cascade {
         sp: &PositionSetpoint,
         dt_s: f64,
     ) -> Result<PositionOutput, ControlError> {
-        match self.step(state, sp, dt_s) {
-            Ok((out, s)) => {
-                self.s = s;
-                Ok(out)
-            }
-            Err(e) => {
-                self.errors = self.errors.saturating_add(1);
-                Err(e)
-            }
-        }
+        let r = self.step(state, sp, dt_s);
+        let (out, s) = crate::control::counted(&mut self.errors, r)?;
+        self.s = s;
+        Ok(out)
     }
 
     fn mass_estimate_kg(&self) -> Option<f64> {
