@@ -6,7 +6,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use osprey::config::ArmConfig;
 use osprey::io::dynamixel::Arm;
-use osprey_sitl::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics};
+use osprey_sitl::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics, PhysicsClock};
 
 fn rig(return_delay_us: u32) -> (EmulatedBus, Arm) {
     let c = ArmConfig {
@@ -27,6 +27,8 @@ fn rig(return_delay_us: u32) -> (EmulatedBus, Arm) {
         initial_joint_rad: vec![4.71, 0.0],
         physics: Physics::Standalone,
         baud: Some(1_000_000),
+        // A benchmark of the wall-clock cycle: the servos move as they would on the bench.
+        clock: PhysicsClock::Wall,
     })
     .expect("emulator");
     let mut arm = Arm::open(&c, Some(emu.path()), None).expect("open pty");

@@ -4,7 +4,7 @@
 use std::process::{Command, Output};
 
 use osprey::config::ArmConfig;
-use osprey_sitl::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics};
+use osprey_sitl::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics, PhysicsClock};
 
 fn emulator(initial: [f64; 2]) -> EmulatedBus {
     let c = ArmConfig::default();
@@ -22,6 +22,8 @@ fn emulator(initial: [f64; 2]) -> EmulatedBus {
         initial_joint_rad: initial.to_vec(),
         physics: Physics::Standalone,
         baud: None,
+        // The binary under test waits for the arm in wall time: the servos move in it too.
+        clock: PhysicsClock::Wall,
     })
     .unwrap()
 }

@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use osprey::config::ArmConfig;
 use osprey::io::dynamixel::{Arm, DxlError, HardwareFault, StatusError, xh430};
-use osprey_sitl::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics};
+use osprey_sitl::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics, PhysicsClock};
 
 fn mounts(c: &ArmConfig) -> Vec<JointMount> {
     [&c.joint1, &c.joint2]
@@ -25,6 +25,7 @@ fn setup_with(config: ArmConfig, initial: [f64; 2]) -> (EmulatedBus, Arm) {
         initial_joint_rad: initial.to_vec(),
         physics: Physics::Standalone,
         baud: None,
+        clock: PhysicsClock::Wall,
     })
     .unwrap();
     let arm = Arm::open(&config, Some(emu.path()), None).unwrap();

@@ -17,7 +17,7 @@ use osprey::config::ArmConfig;
 use osprey::io::dynamixel::{Arm, xh430};
 use osprey_sitl::coupling::{RealTimeConfig, RealTimePlant, ServoJoints};
 use osprey_sitl::plant::{ARM_DOWN_RAD, EnvironmentParams, Plant, PlantState, VehicleParams};
-use osprey_sitl::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics};
+use osprey_sitl::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics, PhysicsClock};
 
 const TICK: f64 = xh430::RAD_PER_TICK;
 
@@ -68,6 +68,7 @@ fn rig(config: &ArmConfig, plant: Plant) -> Rig {
         initial_joint_rad: vec![eta[0], eta[1]],
         physics: Physics::External,
         baud: None,
+        clock: PhysicsClock::Wall,
     })
     .unwrap();
     let joints = ServoJoints::new(emu.shared()).unwrap();
@@ -442,6 +443,7 @@ fn feedback_with_a_stuffing_byte_after_a_run_of_ff_reads_back() {
         initial_joint_rad: at.to_vec(),
         physics: Physics::External,
         baud: None,
+        clock: PhysicsClock::Wall,
     })
     .unwrap();
     // One firmware step with the joint moving back at 0.7 velocity units.

@@ -15,7 +15,8 @@ use super::table::addr;
 /// How the joints move.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Physics {
-    /// The bus owns a simple joint per servo ([`Inertia`]) and advances it in real time.
+    /// The bus owns a simple joint per servo ([`Inertia`]) and advances it, in real time or
+    /// on a simulated clock ([`super::PhysicsClock`]).
     Standalone,
     /// The coupled plant integrates the joints and calls [`Bus::step_joints`].
     External,

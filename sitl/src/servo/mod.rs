@@ -11,12 +11,13 @@
 //! - [`pty`]: the pseudo-terminal and the serving thread, with optional line-rate pacing.
 //!
 //! **Coupling to the plant.** With [`Physics::Standalone`] each servo drives its own
-//! [`motor::Inertia`] in real time, enough to test the driver. With [`Physics::External`] the
-//! coupled plant owns the joints: each plant step calls [`Bus::step_joints`] with the joint
-//! angles and rates (paper convention, through each servo's [`JointMount`]) and applies the
-//! returned motor torques (N·m, bounded by the current limit and the 3.4 N·m stall line).
-//! [`crate::coupling::ServoJoints`] does that, adding the gearbox-reflected rotor inertia the
-//! plant does not model.
+//! [`motor::Inertia`], in real time or on a simulated clock that tests advance
+//! ([`PhysicsClock`], [`EmulatedBus::advance`]), enough to test the driver. With
+//! [`Physics::External`] the coupled plant owns the joints: each plant step calls
+//! [`Bus::step_joints`] with the joint angles and rates (paper convention, through each
+//! servo's [`JointMount`]) and applies the returned motor torques (N·m, bounded by the
+//! current limit and the 3.4 N·m stall line). [`crate::coupling::ServoJoints`] does that,
+//! adding the gearbox-reflected rotor inertia the plant does not model.
 
 pub mod bus;
 pub mod device;
@@ -27,4 +28,4 @@ pub mod table;
 
 pub use bus::{Bus, BusStats, JointMount, Physics};
 pub use device::{Faults, Servo, hw_error};
-pub use pty::{EmulatedBus, EmulatorConfig, PtyError, RawPty};
+pub use pty::{ClockError, EmulatedBus, EmulatorConfig, PhysicsClock, PtyError, RawPty};

@@ -6,6 +6,21 @@
 //! reply until the instruction and the reply would have crossed a real line at that rate
 //! (10 bits per byte) plus the servo's Return Delay Time. Benchmarks over this pty therefore
 //! measure what a real 1 Mbps bus would allow, not the speed of the kernel.
+//!
+//! Physics time ([`PhysicsClock`], for [`Physics::Standalone`]): on the wall clock the
+//! serving thread advances the joints by the time that passed, about every millisecond, so
+//! the servos move in real time as they do on the bench. On the simulated clock the thread
+//! only answers, and the joints move when the owner calls [`EmulatedBus::advance`]: a test
+//! then reads exactly the state after the time it advanced, however loaded the machine is,
+//! instead of sleeping and allowing for whatever the scheduler did meanwhile. Line pacing
+//! (`baud`) stays on the wall clock in both modes: it models the time bytes spend on the
+//! wire, which is what a driver waits for, not the time the joints move in. With
+//! [`Physics::External`] the coupled plant moves the joints ([`Bus::step_joints`]) and the
+//! clock has nothing to drive.
+//!
+//! On the simulated clock a sync write (which has no reply) is executed whenever the thread
+//! gets to it: bytes written to a pty reach its master asynchronously. Make a round trip
+//! (any read) before [`EmulatedBus::advance`] when the time advanced must see that write.
 
 use std::fs::File;
 use std::io::{Read, Write};
@@ -30,6 +45,29 @@ pub enum PtyError {
     Thread(#[source] std::io::Error),
 }
 
+/// Why [`EmulatedBus::advance`] refused to move the joints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ClockError {
+    #[error(
+        "the emulated servo bus runs on the wall clock: its own thread moves the joints (spawn it with PhysicsClock::Simulated to advance it by hand)"
+    )]
+    WallClock,
+    #[error(
+        "the emulated servo bus has external physics: the coupled plant moves the joints (Bus::step_joints), not EmulatedBus::advance"
+    )]
+    ExternalPhysics,
+}
+
+/// What moves [`Physics::Standalone`] joints: the wall clock or the bus's owner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PhysicsClock {
+    /// The serving thread advances the joints by the wall time that passed (the bench).
+    #[default]
+    Wall,
+    /// Only [`EmulatedBus::advance`] moves the joints (deterministic tests).
+    Simulated,
+}
+
 /// How to build the emulated bus.
 #[derive(Debug, Clone)]
 pub struct EmulatorConfig {
@@ -38,13 +76,21 @@ pub struct EmulatorConfig {
     pub initial_joint_rad: Vec<f64>,
     pub physics: Physics,
     /// Pace replies as on a line at this rate; `None` answers as fast as the pty allows.
+    /// Always wall time, whatever `clock` says (it is the line's time, not the joints').
     pub baud: Option<u32>,
+    /// What advances standalone physics; irrelevant with [`Physics::External`].
+    pub clock: PhysicsClock,
 }
+
+/// Largest physics step [`EmulatedBus::advance`] takes, as the wall loop does (it wakes
+/// about every millisecond); [`Bus::advance`] sub-steps each again at 0.5 ms.
+const SIM_STEP: Duration = Duration::from_millis(1);
 
 /// A running emulated servo bus. Dropping it stops the thread and closes the pty.
 pub struct EmulatedBus {
     path: PathBuf,
     bus: Arc<Mutex<Bus>>,
+    clock: PhysicsClock,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     // Held open so the master never reads EIO while the driver reopens the slave.
@@ -68,16 +114,18 @@ impl EmulatedBus {
             config.physics,
         )));
         let stop = Arc::new(AtomicBool::new(false));
+        let clock = config.clock;
         let thread = {
             let (bus, stop) = (Arc::clone(&bus), Arc::clone(&stop));
             std::thread::Builder::new()
                 .name("servo-bus".into())
-                .spawn(move || serve(File::from(master), &bus, &stop, config.baud))
+                .spawn(move || serve(File::from(master), &bus, &stop, config.baud, clock))
                 .map_err(PtyError::Thread)?
         };
         Ok(Self {
             path,
             bus,
+            clock,
             stop,
             thread: Some(thread),
             _slave: slave,
@@ -100,6 +148,30 @@ impl EmulatedBus {
     /// A handle to share the bus with a plant thread.
     pub fn shared(&self) -> Arc<Mutex<Bus>> {
         Arc::clone(&self.bus)
+    }
+
+    /// What advances the standalone physics.
+    pub fn clock(&self) -> PhysicsClock {
+        self.clock
+    }
+
+    /// On the simulated clock: move the standalone joints forward by `dt`, in steps of at
+    /// most 1 ms (whole milliseconds first, so advancing 10 × 1 ms and 10 ms are the same
+    /// physics). The lock is released between steps, so the driver is answered meanwhile.
+    pub fn advance(&self, dt: Duration) -> Result<(), ClockError> {
+        if self.clock == PhysicsClock::Wall {
+            return Err(ClockError::WallClock);
+        }
+        if self.bus().physics() == Physics::External {
+            return Err(ClockError::ExternalPhysics);
+        }
+        let mut left = dt;
+        while !left.is_zero() {
+            let h = left.min(SIM_STEP);
+            lock(&self.bus).advance(h.as_secs_f64());
+            left -= h;
+        }
+        Ok(())
     }
 }
 
@@ -233,24 +305,39 @@ fn sleep_until(t: Instant) {
     }
 }
 
-fn serve(mut master: File, bus: &Mutex<Bus>, stop: &AtomicBool, baud: Option<u32>) {
+fn serve(
+    mut master: File,
+    bus: &Mutex<Bus>,
+    stop: &AtomicBool,
+    baud: Option<u32>,
+    clock: PhysicsClock,
+) {
     let fd = master.as_raw_fd();
     let mut parser = Parser::default();
     let mut buf = [0u8; 512];
     let mut last_advance = Instant::now();
     let mut line_free = Instant::now();
+    // On the wall clock, wake every millisecond to keep the physics live; on the simulated
+    // clock only the stop flag needs watching, and fewer wake-ups leave the cores to the
+    // tests running beside it.
+    let poll_ms = match clock {
+        PhysicsClock::Wall => 1,
+        PhysicsClock::Simulated => 10,
+    };
     while !stop.load(Ordering::SeqCst) {
         let mut pfd = libc::pollfd {
             fd,
             events: libc::POLLIN,
             revents: 0,
         };
-        // SAFETY: one valid pollfd, 1 ms timeout so physics and the stop flag stay live.
-        let ready = unsafe { libc::poll(&mut pfd, 1, 1) };
-        let now = Instant::now();
-        let dt = (now - last_advance).as_secs_f64();
-        last_advance = now;
-        lock(bus).advance(dt.min(0.05));
+        // SAFETY: one valid pollfd and a timeout in milliseconds.
+        let ready = unsafe { libc::poll(&mut pfd, 1, poll_ms) };
+        if clock == PhysicsClock::Wall {
+            let now = Instant::now();
+            let dt = (now - last_advance).as_secs_f64();
+            last_advance = now;
+            lock(bus).advance(dt.min(0.05));
+        }
         if ready <= 0 || pfd.revents & libc::POLLIN == 0 {
             continue;
         }
@@ -289,5 +376,84 @@ fn serve(mut master: File, bus: &Mutex<Bus>, stop: &AtomicBool, baud: Option<u32
             }
             line_free = t;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::table::addr;
+    use super::*;
+
+    fn config(physics: Physics, clock: PhysicsClock) -> EmulatorConfig {
+        EmulatorConfig {
+            mounts: vec![JointMount {
+                servo_id: 1,
+                zero_ticks: 2048,
+                zero_angle_rad: 0.0,
+                direction: 1.0,
+            }],
+            initial_joint_rad: vec![0.0],
+            physics,
+            baud: None,
+            clock,
+        }
+    }
+
+    /// Torque on and a goal 0.3 rad away, so that any physics step shows.
+    fn drive(bus: &mut Bus) {
+        if let Some(s) = bus.servo_mut(1) {
+            s.table.set(addr::TORQUE_ENABLE, 1);
+            s.table.set(addr::GOAL_POSITION, 2048 + 200);
+        }
+    }
+
+    #[test]
+    fn on_the_simulated_clock_only_advance_moves_the_joints_in_1_ms_steps() {
+        let emu = EmulatedBus::spawn(config(Physics::Standalone, PhysicsClock::Simulated)).unwrap();
+        assert_eq!(emu.clock(), PhysicsClock::Simulated);
+        drive(&mut emu.bus());
+        let mut reference = emu.bus().clone();
+        // Chopped differently on purpose: whole milliseconds are the same physics however the
+        // owner splits them.
+        emu.advance(Duration::from_millis(100)).unwrap();
+        for _ in 0..50 {
+            emu.advance(Duration::from_millis(1)).unwrap();
+        }
+        emu.advance(Duration::from_millis(100)).unwrap();
+        for _ in 0..250 {
+            reference.advance(1e-3);
+        }
+        // Bit for bit: had the serving thread advanced the joints by the wall time this test
+        // took (it ran all along), they would be elsewhere.
+        let got = emu.bus().joint_mut(1).map(|j| (j.pos_rad, j.vel_rad_s));
+        let want = reference.joint_mut(1).map(|j| (j.pos_rad, j.vel_rad_s));
+        assert_eq!(got, want);
+        let moved = emu.bus().joint_angles_rad()[0];
+        assert!(moved > 0.1, "the joint moved toward its goal: {moved} rad");
+        // A remainder below a millisecond is a step of its own.
+        emu.advance(Duration::from_micros(1500)).unwrap();
+        reference.advance(1e-3);
+        reference.advance(5e-4);
+        assert_eq!(emu.bus().joint_angles_rad(), reference.joint_angles_rad());
+    }
+
+    #[test]
+    fn advance_is_refused_where_it_would_do_nothing() {
+        let wall = EmulatedBus::spawn(config(Physics::Standalone, PhysicsClock::Wall)).unwrap();
+        assert_eq!(
+            wall.advance(Duration::from_millis(1)),
+            Err(ClockError::WallClock)
+        );
+        let external =
+            EmulatedBus::spawn(config(Physics::External, PhysicsClock::Simulated)).unwrap();
+        assert_eq!(
+            external.advance(Duration::from_millis(1)),
+            Err(ClockError::ExternalPhysics)
+        );
+        assert!(
+            ClockError::WallClock
+                .to_string()
+                .contains("PhysicsClock::Simulated")
+        );
     }
 }

@@ -29,7 +29,7 @@ use crate::fc::{FcConfig, FlightController, Personality};
 use crate::motive::Transport;
 use crate::motive::{Body, MotiveConfig, MotiveServer, ObjectBody, PlantBodies, SourcePose};
 use crate::plant::{EnvironmentParams, Plant};
-use crate::servo::{EmulatedBus, EmulatorConfig, Physics};
+use crate::servo::{EmulatedBus, EmulatorConfig, Physics, PhysicsClock};
 
 /// The emulated Motive as the world holds it.
 struct Motive {
@@ -58,6 +58,8 @@ impl SimWorld {
             initial_joint_rad: vec![eta0[0], eta0[1]],
             physics: Physics::External,
             baud: cfg.servo_baud,
+            // The plant moves the joints (External): neither clock drives them.
+            clock: PhysicsClock::default(),
         })?;
         let joints = ServoJoints::new(servo.shared())?;
 
