@@ -1,10 +1,16 @@
 //! The real driver against the emulated servo bus over a real pseudo-terminal: bring-up,
 //! trajectories, profile limits, clamping, and every injected fault.
+//!
+//! The servos move on the emulator's simulated clock ([`PhysicsClock::Simulated`]): a test
+//! advances servo time explicitly and then reads, so what it reads is the state after exactly
+//! that much servo time, however long the machine took to run it. Only the driver's own
+//! timeout is measured in wall time (it is a wall-clock wait on a real file descriptor).
 
 use std::time::{Duration, Instant};
 
 use osprey::config::ArmConfig;
 use osprey::io::dynamixel::{Arm, DxlError, HardwareFault, StatusError, xh430};
+use osprey_sitl::servo::table::addr;
 use osprey_sitl::servo::{EmulatedBus, EmulatorConfig, JointMount, Physics, PhysicsClock};
 
 fn mounts(c: &ArmConfig) -> Vec<JointMount> {
@@ -25,15 +31,24 @@ fn setup_with(config: ArmConfig, initial: [f64; 2]) -> (EmulatedBus, Arm) {
         initial_joint_rad: initial.to_vec(),
         physics: Physics::Standalone,
         baud: None,
-        clock: PhysicsClock::Wall,
+        clock: PhysicsClock::Simulated,
     })
     .unwrap();
     let arm = Arm::open(&config, Some(emu.path()), None).unwrap();
     (emu, arm)
 }
 
-/// The emulator is a thread on the same (possibly loaded, 2-core) machine: give each
-/// exchange room to be scheduled. The timeout itself is tested with its own setting below.
+/// Let `dt` of servo time pass after everything sent so far has been executed: a sync write
+/// has no reply, so a read of both joints first is the barrier (the emulator answers in
+/// order); then the physics advances by exactly `dt`.
+fn run_for(emu: &EmulatedBus, arm: &mut Arm, dt: Duration) {
+    arm.read_state().unwrap();
+    emu.advance(dt).unwrap();
+}
+
+/// The emulator answers from a thread on the same (possibly loaded, 2-core) machine: give
+/// each exchange room to be scheduled. Servo time does not pass meanwhile (it is simulated);
+/// the timeout itself is tested with its own setting below.
 fn test_arm_config() -> ArmConfig {
     ArmConfig {
         timeout_ms: 250,
@@ -92,7 +107,7 @@ fn configure_rejects_a_wrong_model_naming_the_id() {
     );
 }
 
-/// The paper's joint trajectory (Sec. IV-A) played 20× faster so that the test takes 2 s:
+/// The paper's joint trajectory (Sec. IV-A) played 20× faster, 2 s of servo time:
 /// η1d = 4.71 + 0.35 t, η2d = 0.35 t up to t = 1 s, then back.
 fn paper_trajectory(t: f64) -> [f64; 2] {
     let s = if t < 1.0 { t } else { (2.0 - t).max(0.0) };
@@ -101,96 +116,112 @@ fn paper_trajectory(t: f64) -> [f64; 2] {
 
 #[test]
 fn both_joints_follow_a_trajectory_streamed_at_100_hz() {
-    let (_emu, mut arm) = setup([4.71, 0.0]);
+    let (emu, mut arm) = setup([4.71, 0.0]);
     arm.configure().unwrap();
     arm.set_torque(true).unwrap();
-    let start = Instant::now();
+    let cycle = Duration::from_millis(10);
+    // Worst lag while the goal runs one way, and worst over the whole run (the reversal at
+    // t = 1 s included, where the servo decelerates at 15 rad/s² past a goal that turned).
+    let mut worst_steady = [0.0f64; 2];
     let mut worst = [0.0f64; 2];
     let mut samples = 0;
     let mut previous_goal = paper_trajectory(0.0);
-    loop {
-        let t = start.elapsed().as_secs_f64();
-        if t > 2.2 {
-            break;
-        }
+    // Cycle k at servo time t = k·10 ms: send the goal, read (which also makes sure the
+    // emulator has the goal before time moves on), then 10 ms of servo time.
+    for k in 0..=220 {
+        let t = f64::from(k) * cycle.as_secs_f64();
         let goal = paper_trajectory(t);
         arm.write_goals(goal).unwrap();
         let s = arm.read_state().unwrap();
         // The servo chases the goal sent one cycle ago with profile velocity 2 rad/s and
         // 15 rad/s²; at 0.35 rad/s it is within a few ticks of the last goal.
+        let reversing = (1.0..1.1).contains(&t);
         for j in 0..2 {
             let err = (s.joints[j].pos_rad - previous_goal[j]).abs();
             worst[j] = worst[j].max(err);
+            if !reversing {
+                worst_steady[j] = worst_steady[j].max(err);
+            }
         }
         previous_goal = goal;
         samples += 1;
-        std::thread::sleep(Duration::from_millis(10));
+        emu.advance(cycle).unwrap();
     }
-    assert!(samples > 100, "only {samples} cycles");
-    // Against a 0.35 rad excursion; the margin covers a loaded CI machine delaying cycles.
+    assert_eq!(samples, 221);
+    eprintln!("tracking error {worst_steady:?} rad one way, {worst:?} rad overall");
+    // Against a 0.35 rad excursion. Measured on the simulated clock (the same every run):
+    // 6.7 mrad (4.4 ticks) at most outside 1.0..1.1 s (at 1.1 s, the reversal's tail; 5.9
+    // mrad as the start accelerates), 13.7 mrad just after the reversal. The wall-clock
+    // version allowed 50 mrad everywhere for delayed cycles; servo time is never delayed now.
     assert!(
-        worst[0] < 0.05 && worst[1] < 0.05,
+        worst_steady[0] < 0.008 && worst_steady[1] < 0.008,
+        "tracking error {worst_steady:?} rad away from the reversal"
+    );
+    assert!(
+        worst[0] < 0.02 && worst[1] < 0.02,
         "tracking error {worst:?} rad"
     );
-    // Settled back at the start.
-    std::thread::sleep(Duration::from_millis(300));
+    // Settled back at the start after 300 ms of servo time: measured on its goal tick
+    // exactly (0 ticks off; the wall-clock version allowed 3).
+    run_for(&emu, &mut arm, Duration::from_millis(300));
     let s = arm.read_state().unwrap();
     let end = paper_trajectory(2.2);
     for (joint, goal) in s.joints.iter().zip(end) {
-        assert!(
-            (joint.pos_rad - goal).abs() < 3.0 * xh430::RAD_PER_TICK,
-            "{s:?}"
-        );
+        assert!((joint.pos_rad - goal).abs() < xh430::RAD_PER_TICK, "{s:?}");
     }
     assert_eq!(arm.stats().link.timeouts, 0);
 }
 
 #[test]
 fn a_step_moves_at_the_profile_velocity_not_faster() {
-    // The emulated servo moves on the wall clock between the test's reads: judged on an
-    // attempt the host ran through.
-    osprey_sitl::host::unless_host_paused(
-        "a_step_moves_at_the_profile_velocity_not_faster",
-        3,
-        a_step_moves_at_the_profile_velocity_not_faster_once,
-    );
-}
-
-fn a_step_moves_at_the_profile_velocity_not_faster_once() {
     let c = ArmConfig {
         profile_velocity_rad_s: 1.5,
         profile_accel_rad_s2: 10.0,
         ..test_arm_config()
     };
-    let (_emu, mut arm) = setup_with(c.clone(), [4.0, 0.0]);
+    let (emu, mut arm) = setup_with(c.clone(), [4.0, 0.0]);
     arm.configure().unwrap();
     arm.set_torque(true).unwrap();
-    let start = Instant::now();
     arm.write_goals([5.0, 0.0]).unwrap();
+    // Read every 2 ms of servo time for 2 s, from the moment the goal was executed (the first
+    // read makes sure it was; each read after it sees every earlier write).
+    arm.read_state().unwrap();
+    let poll = Duration::from_millis(2);
     let mut peak: f64 = 0.0;
     let mut arrived = None;
-    while start.elapsed() < Duration::from_secs(2) {
+    for k in 1..=1000u32 {
+        emu.advance(poll).unwrap();
         let s = arm.read_state().unwrap();
         peak = peak.max(s.joints[0].vel_rad_s);
         if arrived.is_none() && (s.joints[0].pos_rad - 5.0).abs() < 0.01 {
-            arrived = Some(start.elapsed().as_secs_f64());
+            arrived = Some(f64::from(k) * poll.as_secs_f64());
         }
-        std::thread::sleep(Duration::from_millis(2));
     }
     let v_profile =
         xh430::velocity_units(c.profile_velocity_rad_s) as f64 * xh430::RAD_S_PER_VELOCITY_UNIT;
+    let a_profile =
+        xh430::accel_units(c.profile_accel_rad_s2) as f64 * xh430::RAD_S2_PER_ACCEL_UNIT;
+    // Measured: 1.559 rad/s against the register's 1.511 (3 % over, the position loop
+    // overshooting the profile's velocity). Every 2 ms of servo time is read, so the cruise
+    // (0.5 s long) cannot be missed: the lower bound is 2 %, not the wall-clock version's 10 %.
     assert!(
         peak <= v_profile * 1.05,
         "peak {peak} rad/s > profile {v_profile}"
     );
     assert!(
-        peak >= v_profile * 0.9,
+        peak >= v_profile * 0.98,
         "peak {peak} rad/s never reached the profile"
     );
-    // Trapezoid: 1 rad at 1.5 rad/s with 10 rad/s² takes 1/1.5 + 1.5/10 ≈ 0.82 s.
-    // Never sooner than the profile allows; the upper bound leaves room for a busy machine.
+    // Trapezoid with the registers' rates (1.511 rad/s, 10.11 rad/s²): 1 rad takes
+    // 1/v + v/a = 0.811 s, and it is within 0.01 rad of the goal sqrt(2·0.01/a) = 44 ms
+    // earlier: 0.767 s. Measured 0.764 s. The wall-clock version accepted 0.75..1.5 s.
+    let expected = 1.0 / v_profile + v_profile / a_profile - (2.0 * 0.01 / a_profile).sqrt();
     let t = arrived.expect("reached the goal");
-    assert!((0.75..1.5).contains(&t), "arrived after {t} s");
+    eprintln!("peak {peak} rad/s (profile {v_profile}), arrived after {t} s ({expected} s)");
+    assert!(
+        (t - expected).abs() < 0.015,
+        "arrived after {t} s, the profile says {expected} s"
+    );
 }
 
 #[test]
@@ -328,19 +359,42 @@ fn a_jammed_joint_trips_the_overload_by_itself() {
         j.travel_rad = (f64::NEG_INFINITY, j.pos_rad + 0.05);
     }
     arm.write_goals([5.5, 0.0]).unwrap();
-    let t0 = Instant::now();
-    let mut tripped = false;
-    while t0.elapsed() < Duration::from_secs(4) {
-        if arm.read_state().unwrap().joints[0]
-            .hardware_errors
-            .contains(HardwareFault::Overload)
+    let current_limit_a = emu.bus().servo(1).unwrap().table.get(addr::CURRENT_LIMIT) as f64
+        * xh430::AMP_PER_CURRENT_UNIT;
+    // Read every 10 ms of servo time for up to 4 s, from the moment the goal was executed:
+    // when the motor first sits at its current limit without moving, and when the overload
+    // latches.
+    let poll = Duration::from_millis(10);
+    let mut stalled = None;
+    let mut tripped = None;
+    arm.read_state().unwrap();
+    for k in 1..=400u32 {
+        emu.advance(poll).unwrap();
+        let t = f64::from(k) * poll.as_secs_f64();
+        let s = arm.read_state().unwrap();
+        let j = &s.joints[0];
+        if stalled.is_none()
+            && j.vel_rad_s == 0.0
+            && j.current_a >= current_limit_a - xh430::AMP_PER_CURRENT_UNIT
         {
-            tripped = true;
+            stalled = Some(t);
+        }
+        if j.hardware_errors.contains(HardwareFault::Overload) {
+            tripped = Some(t);
             break;
         }
-        std::thread::sleep(Duration::from_millis(50));
     }
-    assert!(tripped, "overload after 2 s at the torque limit");
+    let stalled = stalled.expect("the motor reached its current limit at the obstacle");
+    let tripped = tripped.expect("overload after 2 s at the torque limit");
+    // Measured: at the limit from 0.10 s (the obstacle reached at 0.09 s), tripped at 2.10 s.
+    // Each instant is known to one read (10 ms); the wall-clock version only asked for a
+    // trip within 4 s.
+    let held = tripped - stalled;
+    eprintln!("at the current limit from {stalled} s, overload at {tripped} s");
+    assert!(
+        (held - osprey_sitl::servo::device::OVERLOAD_AFTER_S).abs() <= poll.as_secs_f64() + 1e-9,
+        "overload after {held} s at the torque limit (stalled at {stalled} s, tripped at {tripped} s)"
+    );
 }
 
 #[test]
@@ -352,7 +406,8 @@ fn overheating_and_low_voltage_show_in_health_and_errors() {
     assert!((h[0].input_voltage_v - 12.0).abs() < 0.05);
     emu.bus().servo_mut(1).unwrap().set_temperature_c(83.0);
     emu.bus().servo_mut(2).unwrap().set_input_voltage_v(10.0);
-    std::thread::sleep(Duration::from_millis(20));
+    // The firmware notices on its next step: one millisecond of servo time.
+    emu.advance(Duration::from_millis(1)).unwrap();
     let h = arm.health().unwrap();
     assert!(h[0].hot && h[0].temperature_c == 83.0, "{h:?}");
     assert!(
@@ -384,10 +439,18 @@ fn reversed_mount_and_offset_map_to_the_same_joint_angles() {
     assert!((s.joints[1].pos_rad - 0.7).abs() < 0.002, "{s:?}");
     arm.set_torque(true).unwrap();
     arm.write_goals([5.0, 1.0]).unwrap();
-    std::thread::sleep(Duration::from_millis(600));
+    run_for(&emu, &mut arm, Duration::from_millis(600));
     let truth = emu.bus().joint_angles_rad();
+    // Measured after 600 ms of servo time: 0.05 and 0.10 ticks from the goals. One tick
+    // (1.5 mrad) is the goal's own rounding to ticks and then some; the wall-clock version
+    // allowed 3 mrad.
+    let tick = xh430::RAD_PER_TICK;
+    eprintln!(
+        "{:?} ticks from the goals",
+        [(truth[0] - 5.0) / tick, (truth[1] - 1.0) / tick]
+    );
     assert!(
-        (truth[0] - 5.0).abs() < 0.003 && (truth[1] - 1.0).abs() < 0.003,
+        (truth[0] - 5.0).abs() < tick && (truth[1] - 1.0).abs() < tick,
         "{truth:?}"
     );
 }

@@ -1,13 +1,19 @@
 //! The real Dynamixel driver (`osprey::io::dynamixel::Arm`) over a real pseudo-terminal,
 //! against the emulated XH430 bus whose servos drive the coupled plant's joints
-//! (`osprey_sitl::coupling::ServoJoints`), the plant stepping in real time.
+//! (`osprey_sitl::coupling::ServoJoints`).
 //!
-//! * Zero gravity, free flight: the arm follows a streamed trajectory, the driver reads the
-//!   plant's joint angles to within half an encoder tick, and the body pitches as
-//!   conservation of angular momentum predicts — predicted here from the vehicle's masses
-//!   and inertias alone (a planar zero-momentum solve), not from the plant's code.
+//! * Zero gravity, free flight, the plant stepping in real time
+//!   (`osprey_sitl::coupling::RealTimePlant`): the arm follows a trajectory streamed in wall
+//!   time, the driver reads the plant's joint angles to within half an encoder tick at the
+//!   time of each read, and the body pitches as conservation of angular momentum predicts —
+//!   predicted here from the vehicle's masses and inertias alone (a planar zero-momentum
+//!   solve), not from the plant's code. This is the test of the real-time coupling, so it
+//!   runs on the wall clock; it waits for the arm to come to rest by watching it, with a
+//!   deadline, never for a fixed time.
 //! * On the ground, in gravity, with both servos mounted reversed and offset: the servos hold
-//!   the arm against its weight, and the current they report is the gravity torque.
+//!   the arm against its weight, and the current they report is the gravity torque. A matter
+//!   of statics, so the test steps the plant itself on a simulated clock (lockstep): the
+//!   driver reads the state after exactly 1.2 s of plant time, however loaded the machine.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -52,25 +58,35 @@ fn mounts(c: &ArmConfig) -> Vec<JointMount> {
         .collect()
 }
 
-/// Plant + servo bus (mounted as `config` says, i.e. the driver's calibration is right) +
-/// the real driver, configured and with torque on.
-fn rig(config: &ArmConfig, plant: Plant) -> Rig {
-    // Three threads per rig (plant, pty, driver) and tests in parallel on two cores: a
+/// The servo bus (mounted as `config` says, i.e. the driver's calibration is right), its
+/// joints at `eta`, and the real driver on it, configured and with torque on. The plant
+/// that moves the joints is the caller's.
+fn bus_and_driver(config: &ArmConfig, eta: nalgebra::Vector2<f64>) -> (EmulatedBus, Arm) {
+    // Up to three threads per test (plant, pty, driver) and tests in parallel on two cores: a
     // generous exchange timeout, so a descheduled pty thread is not a failed read (timeouts
     // themselves are tested in tests/dynamixel_pty.rs).
     let config = &ArmConfig {
         timeout_ms: 200,
         ..config.clone()
     };
-    let eta = plant.state().eta_rad;
     let emu = EmulatedBus::spawn(EmulatorConfig {
         mounts: mounts(config),
         initial_joint_rad: vec![eta[0], eta[1]],
         physics: Physics::External,
         baud: None,
-        clock: PhysicsClock::Wall,
+        // The plant moves the joints: the bus has no clock of its own to run.
+        clock: PhysicsClock::default(),
     })
     .unwrap();
+    let mut arm = Arm::open(config, Some(emu.path()), None).unwrap();
+    arm.configure().unwrap();
+    arm.set_torque(true).unwrap();
+    (emu, arm)
+}
+
+/// Plant stepping in real time + [`bus_and_driver`].
+fn rig(config: &ArmConfig, plant: Plant) -> Rig {
+    let (emu, arm) = bus_and_driver(config, plant.state().eta_rad);
     let joints = ServoJoints::new(emu.shared()).unwrap();
     let samples = Arc::new(Mutex::new(Vec::with_capacity(8000)));
     let record = Arc::clone(&samples);
@@ -95,9 +111,6 @@ fn rig(config: &ArmConfig, plant: Plant) -> Rig {
         RealTimeConfig::default(),
     )
     .unwrap();
-    let mut arm = Arm::open(config, Some(emu.path()), None).unwrap();
-    arm.configure().unwrap();
-    arm.set_torque(true).unwrap();
     Rig {
         _emu: emu,
         plant,
@@ -175,6 +188,32 @@ fn bracket(samples: &[Sample], t0: Instant, t1: Instant) -> &[Sample] {
     &samples[lo..hi]
 }
 
+/// Read until the arm holds `goal` to within 3 ticks on five reads in a row (10 ms apart: at
+/// rest, not passing through), and return the last read; fails after 10 s of wall time
+/// (a loaded machine may stretch the plant's time, the servos still get there).
+fn wait_for_rest(arm: &mut Arm, goal: [f64; 2]) -> osprey::io::dynamixel::ArmState {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut in_a_row = 0;
+    loop {
+        let s = arm.read_state().unwrap();
+        let near = s
+            .angles_rad()
+            .iter()
+            .zip(goal)
+            .all(|(got, want)| (got - want).abs() < 3.0 * TICK);
+        in_a_row = if near { in_a_row + 1 } else { 0 };
+        if in_a_row == 5 {
+            return s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the arm did not come to rest at {goal:?} within 10 s: last read {:?}",
+            s.angles_rad()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 /// η₁d = 4.71 + 0.7 s, η₂d = 0.7 s up to t = 1 s, then back, then hold: the paper's joint
 /// trajectory shape (Sec. IV-A), 40× faster.
 fn trajectory(t: f64) -> [f64; 2] {
@@ -232,10 +271,11 @@ fn in_zero_g_the_arm_follows_the_driver_and_the_body_pitches_against_it_once() {
         previous_write = t0;
         reads.push((t0, t1, s.angles_rad()));
         previous_goal = goal;
+        // The stream's period (about 100 Hz, as the companion streams), not a wait for the
+        // emulator: the goal is a function of wall time and each cycle reads what it got.
         std::thread::sleep(Duration::from_millis(10));
     }
-    std::thread::sleep(Duration::from_millis(200));
-    let rest = rig.arm.read_state().unwrap();
+    let rest = wait_for_rest(&mut rig.arm, trajectory(2.6));
     let stats = rig.plant.stop().unwrap();
     let samples = rig.samples.lock().unwrap().clone();
     // Lag behind the goal sent one cycle earlier, beyond what the goal itself moved (≤ 0.7
@@ -369,47 +409,47 @@ fn gravity_torque(p: &VehicleParams, g: f64, eta: [f64; 2]) -> [f64; 2] {
 
 #[test]
 fn on_the_ground_reversed_servos_hold_the_arm_against_its_weight() {
-    // The servo plant runs on the wall clock: judged on an attempt the host ran through.
-    osprey_sitl::host::unless_host_paused(
-        "on_the_ground_reversed_servos_hold_the_arm_against_its_weight",
-        3,
-        on_the_ground_reversed_servos_hold_the_arm_against_its_weight_once,
-    );
-}
-
-fn on_the_ground_reversed_servos_hold_the_arm_against_its_weight_once() {
     let params = VehicleParams::default();
     let env = EnvironmentParams::default();
     let g = env.gravity_m_s2;
-    let plant = Plant::new(params.clone(), env).unwrap();
+    let mut plant = Plant::new(params.clone(), env).unwrap();
     // Both servos bolted the other way round, joint 1 with its zero somewhere else: the
     // driver's calibration says so, and the emulated bus is mounted the same way.
     let mut config = ArmConfig::default();
     config.joint1.zero_ticks = 1024;
     config.joint1.direction = -1;
     config.joint2.direction = -1;
-    let mut rig = rig(&config, plant);
+    let (emu, mut arm) = bus_and_driver(&config, plant.state().eta_rad);
+    let mut joints = ServoJoints::new(emu.shared()).unwrap();
 
     let goal = [ARM_DOWN_RAD + 0.8, 0.3];
-    rig.arm.write_goals(goal).unwrap();
-    std::thread::sleep(Duration::from_millis(1200));
-    let s = rig.arm.read_state().unwrap();
-    let stats = rig.plant.stop().unwrap();
-    let last = *rig.samples.lock().unwrap().last().unwrap();
-    eprintln!(
-        "{s:?}; plant η {:?}; {:.3} s dropped",
-        last.eta, stats.dropped_s
-    );
+    arm.write_goals(goal).unwrap();
+    // A sync write has no reply: a read first makes sure the servos have the goal before the
+    // plant moves; then 1.2 s of plant time, the servos driving the joints every sub-step.
+    arm.read_state().unwrap();
+    for _ in 0..1200 {
+        joints.step(&mut plant, [0.0; 4], 1e-3).unwrap();
+    }
+    let s = arm.read_state().unwrap();
+    let last = plant.state();
+    eprintln!("{s:?}; plant η {:?}", last.eta_rad);
 
-    let tau = gravity_torque(&params, g, last.eta);
+    let tau = gravity_torque(&params, g, [last.eta_rad[0], last.eta_rad[1]]);
     let kt = 3.4 / 2.3; // N·m per A at the output shaft (XH430-W350 stall torque / current)
     for j in 0..2 {
         let got = s.joints[j].pos_rad;
         assert!(
-            (got - last.eta[j]).abs() <= 0.5 * TICK + 1e-9,
+            (got - last.eta_rad[j]).abs() <= 0.5 * TICK + 1e-9,
             "joint {}: driver {got} vs plant {}",
             j + 1,
-            last.eta[j]
+            last.eta_rad[j]
+        );
+        // Held still: Present Velocity reads 0 (measured: both joints 0 after 1.2 s).
+        assert!(
+            s.joints[j].vel_rad_s.abs() < xh430::RAD_S_PER_VELOCITY_UNIT,
+            "joint {}: still moving at {} rad/s",
+            j + 1,
+            s.joints[j].vel_rad_s
         );
         // Weight pulls the arm back toward hanging: it sags below the goal, a little.
         assert!(
@@ -443,7 +483,8 @@ fn feedback_with_a_stuffing_byte_after_a_run_of_ff_reads_back() {
         initial_joint_rad: at.to_vec(),
         physics: Physics::External,
         baud: None,
-        clock: PhysicsClock::Wall,
+        // The plant moves the joints: no clock of the bus's own.
+        clock: PhysicsClock::default(),
     })
     .unwrap();
     // One firmware step with the joint moving back at 0.7 velocity units.
