@@ -2,6 +2,11 @@
 //! sockets on loopback. Every test binds its own ephemeral ports (port 0), so tests run in
 //! parallel without colliding.
 //!
+//! Where a test depends on the autopilot's timing (its stream rule, COM_OF_LOSS_T,
+//! GUID_TIMEOUT, FS_GCS_TIMEOUT), the emulator runs on its simulated clock and the test moves
+//! it ([`Sim`]); everything else waits, bounded, only for messages to arrive. No test sleeps
+//! to let time pass.
+//!
 //! # Sign conventions, with numbers
 //!
 //! World W is z up with x_W = the autopilot's north; NED = (x, −y, −z) of world, so y_W points
@@ -84,39 +89,107 @@ fn setpoint_k(k: usize) -> AttitudeSetpoint {
     }
 }
 
-/// Streams setpoints (and vision) at 50 Hz until `until()` says stop; returns what was sent.
-fn stream_until(
-    link: &Link,
-    start_k: usize,
-    mut until: impl FnMut(usize) -> bool,
-) -> Vec<AttitudeSetpoint> {
-    let mut sent = Vec::new();
-    let mut k = start_k;
-    loop {
-        let sp = setpoint_k(k);
-        link.send_attitude_target(&sp).unwrap();
-        sent.push(sp);
-        vision(link, Vector3::new(1.0, 2.0, 0.5));
-        k += 1;
-        if until(sent.len()) {
-            return sent;
+/// The control step of the tests on the emulator's simulated clock (50 Hz), s, and the
+/// emulator's sub-step within it (its rules are judged to this resolution).
+const STEP_S: f64 = 0.02;
+const SUBSTEP_S: f64 = 0.0025;
+
+/// The emulator on a simulated clock that moves only when the test advances it
+/// (`FlightController::advance_to`); it still answers commands and parameter reads at once.
+fn spawn_sim(cfg: FcConfig) -> FlightController {
+    FlightController::spawn_simulated(cfg, Box::new(KinematicStandIn::default())).unwrap()
+}
+
+/// The companion's stream against an emulator on its simulated clock: each step sends a
+/// vision pose and the next setpoint of [`setpoint_k`], waits until the emulator has the
+/// setpoint (one socket, in order: the vision pose too), then moves the emulator's clock one
+/// step on. Every rule timed by the autopilot (its stream-rate rule, COM_OF_LOSS_T,
+/// GUID_TIMEOUT, FS_GCS_TIMEOUT, vision freshness, message intervals) runs on that clock, so
+/// a run is the same run however loaded or paused the host is: no wall-clock pacing, no
+/// sleep, no host-pause retry.
+struct Sim<'a> {
+    link: &'a Link,
+    fc: &'a FlightController,
+    steps: u64,
+    /// Every setpoint sent, in order.
+    sent: Vec<AttitudeSetpoint>,
+}
+
+impl<'a> Sim<'a> {
+    fn new(link: &'a Link, fc: &'a FlightController) -> Self {
+        Self {
+            link,
+            fc,
+            steps: 0,
+            sent: Vec::new(),
         }
-        std::thread::sleep(Duration::from_millis(20));
+    }
+
+    /// The emulator's clock, s.
+    fn t_s(&self) -> f64 {
+        self.steps as f64 * STEP_S
+    }
+
+    /// One step with the stream running.
+    fn step(&mut self) {
+        vision(self.link, Vector3::new(1.0, 2.0, 0.5));
+        let sp = setpoint_k(self.sent.len());
+        let n = self.fc.setpoints_received();
+        self.link.send_attitude_target(&sp).unwrap();
+        assert!(
+            self.fc.wait_for_setpoint(n, T),
+            "setpoint {} not received within {T:?}",
+            self.sent.len()
+        );
+        self.sent.push(sp);
+        self.idle();
+    }
+
+    /// One step without a setpoint (the stream has stopped).
+    fn idle(&mut self) {
+        self.steps += 1;
+        self.fc.advance_to(self.t_s(), SUBSTEP_S).unwrap();
+    }
+
+    /// Stream for `secs` of the emulator's time.
+    fn stream_for(&mut self, secs: f64) {
+        for _ in 0..(secs / STEP_S).round() as usize {
+            self.step();
+        }
+    }
+
+    /// Stream until `done`, for at most `secs` of the emulator's time.
+    fn stream_until(&mut self, secs: f64, what: &str, done: impl Fn(&Self) -> bool) {
+        let end = self.t_s() + secs;
+        while !done(self) {
+            assert!(self.t_s() < end, "{what}: not within {secs} s of streaming");
+            self.step();
+        }
+    }
+
+    /// Idle until `done`, for at most `secs` of the emulator's time.
+    fn idle_until(&mut self, secs: f64, what: &str, done: impl Fn(&Self) -> bool) {
+        let end = self.t_s() + secs;
+        while !done(self) {
+            assert!(self.t_s() < end, "{what}: not within {secs} s");
+            self.idle();
+        }
     }
 }
 
-/// The fly-and-failsafe scenario, same steps for both personalities. The emulated autopilot
-/// runs on the wall clock (offboard entry counts setpoints in the last second, loss timeouts
-/// are wall time): judged on an attempt the host ran through.
-fn connect_mode_arm_stream_failsafe(p: Personality, profile: AutopilotProfile) {
-    osprey_sitl::host::unless_host_paused(
-        &format!("connect_mode_arm_stream_failsafe {p:?}"),
-        3,
-        || connect_mode_arm_stream_failsafe_once(p, profile),
-    );
+/// When the emulator received the newest SET_ATTITUDE_TARGET, on its clock, s.
+fn last_setpoint_s(fc: &FlightController) -> f64 {
+    fc.received()
+        .iter()
+        .rev()
+        .find(|r| matches!(r.msg, MavMessage::SET_ATTITUDE_TARGET(_)))
+        .expect("a setpoint was received")
+        .t_s
 }
 
-fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfile) {
+/// The fly-and-failsafe scenario, same steps for both personalities, on the emulator's
+/// simulated clock.
+fn connect_mode_arm_stream_failsafe(p: Personality, profile: AutopilotProfile) {
     let mut cfg = fc_cfg(p);
     cfg = match p {
         Personality::Px4 => cfg.with_param("COM_OF_LOSS_T", 0.5),
@@ -124,37 +197,27 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
             .with_param("GUID_OPTIONS", 8.0)
             .with_param("GUID_TIMEOUT", 0.5),
     };
-    let fc = spawn_fc(cfg);
+    let fc = spawn_sim(cfg);
     let link = link_to(&fc, profile);
 
-    // Connect: the emulator learns our address from our heartbeat and answers.
+    // Connect: the emulator learns our address from our heartbeat and greets us at once (its
+    // clock need not move for that).
     let st = link.wait_for_autopilot(T).unwrap();
     assert_eq!(st.sysid, 1);
     link.request_streams().unwrap();
 
-    // Stream for a while, switch mode and arm while streaming, stream on, then stop.
-    let sent = std::thread::scope(|s| {
-        let streamer = s.spawn(|| {
-            let mut n_after_arm = None;
-            stream_until(&link, 0, |n| {
-                if link.status().armed && n_after_arm.is_none() {
-                    n_after_arm = Some(n);
-                }
-                n_after_arm.is_some_and(|a| n >= a + 25) || n > 1000
-            })
-        });
-        std::thread::sleep(Duration::from_millis(300));
-        link.engage().unwrap();
-        link.arm().unwrap();
-        streamer.join().unwrap()
-    });
-    let stream_stopped = Instant::now();
-    assert!(sent.len() < 1000, "arming never confirmed");
+    // Stream 0.3 s (PX4 enters OFFBOARD only with a stream already running), switch mode and
+    // arm, stream 0.5 s more, then stop.
+    let mut sim = Sim::new(&link, &fc);
+    sim.stream_for(0.3);
+    link.engage().unwrap();
+    link.arm().unwrap();
+    sim.stream_for(0.5);
+    let sent = sim.sent.clone();
+    assert_eq!(sent.len(), 40);
 
-    // The emulator received exactly what was sent, in order, bit for bit.
-    wait_until("the last setpoint", || {
-        fc.attitude_targets().len() >= sent.len()
-    });
+    // The emulator received exactly what was sent, in order, bit for bit (each step waited
+    // for its setpoint).
     let expected: Vec<([f32; 4], f32)> = sent
         .iter()
         .map(|sp| {
@@ -215,39 +278,42 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
             })
             .count()
     };
-    wait_until("the last vision pose", || vision_msgs() >= sent.len());
+    // Each vision pose went out before its step's setpoint, on the same socket.
     assert_eq!(vision_msgs(), sent.len());
 
     // Telemetry came back: position from our vision input, in NED; attitude = last command.
-    let tel = link.telemetry();
-    let lp = tel.local_position.expect("LOCAL_POSITION_NED streamed");
+    // The emulator sent its streams as its clock moved; they reach the link over the socket.
+    wait_until(
+        "LOCAL_POSITION_NED, ATTITUDE_QUATERNION and SYS_STATUS",
+        || {
+            let tel = link.telemetry();
+            tel.local_position.is_some() && tel.attitude.is_some() && link.message_count(1) > 0
+        },
+    );
+    let lp = link.telemetry().local_position.unwrap();
     assert_eq!(lp.pos_ned_m, Vector3::new(1.0, -2.0, -0.5));
-    assert!(tel.attitude.is_some());
-    assert!(link.message_count(1) > 0, "SYS_STATUS streamed");
 
-    // Stopping the stream triggers the emulator's failsafe. PX4 falls back to COM_OBL_RC_ACT's
-    // mode (default Position, as PX4 SITL did) and the companion reports the change;
-    // ArduPilot levels and holds its altitude in GUIDED_NOGPS after GUID_TIMEOUT, saying
-    // nothing (`ModeGuided::angle_control_run`).
+    // Stopping the stream triggers the emulator's failsafe, COM_OF_LOSS_T / GUID_TIMEOUT
+    // (0.5 s) after the last setpoint by the emulator's clock, to its sub-step. PX4 falls
+    // back to COM_OBL_RC_ACT's mode (default Position, as PX4 SITL did) and the companion
+    // reports the change; ArduPilot levels and holds its altitude in GUIDED_NOGPS after
+    // GUID_TIMEOUT, saying nothing (`ModeGuided::angle_control_run`).
+    let stopped_s = last_setpoint_s(&fc);
+    sim.idle_until(5.0, "the setpoint-loss failsafe", |s| {
+        !s.fc.failsafes().is_empty()
+    });
+    let after = fc.failsafes()[0].t_s - stopped_s;
+    assert!(
+        after > 0.5 - 1e-9 && after <= 0.5 + SUBSTEP_S + 1e-9,
+        "failsafe came {after} s after the last setpoint (timeout 0.5 s)"
+    );
     if p == Personality::Px4 {
-        let land = link
-            .wait_event(0, Duration::from_secs(4), |e| {
-                matches!(e, LinkEvent::ModeChanged { from: Some(from), to }
-                    if from.kind() == FlightMode::External && to.name() == "POSCTL")
-            })
-            .expect("companion reports the failsafe mode change");
-        let after = land.at.duration_since(stream_stopped).as_secs_f64();
-        assert!(
-            after >= 0.4,
-            "failsafe came {after} s after the stream stopped"
-        );
+        link.wait_event(0, T, |e| {
+            matches!(e, LinkEvent::ModeChanged { from: Some(from), to }
+                if from.kind() == FlightMode::External && to.name() == "POSCTL")
+        })
+        .expect("companion reports the failsafe mode change");
     } else {
-        wait_until("GUID_TIMEOUT", || !fc.failsafes().is_empty());
-        let after = stream_stopped.elapsed().as_secs_f64();
-        assert!(
-            after >= 0.4,
-            "failsafe came {after} s after the stream stopped"
-        );
         assert_eq!(fc.custom_mode(), 20, "still GUIDED_NOGPS");
     }
     let fs = fc.failsafes();
@@ -268,10 +334,12 @@ fn connect_mode_arm_stream_failsafe_once(p: Personality, profile: AutopilotProfi
         }
     };
     if p == Personality::Px4 {
-        assert!(link.events_since(0).iter().any(|e| matches!(
-            &e.event,
-            LinkEvent::StatusText { text, .. } if text == &said
-        )));
+        link.wait_event(
+            0,
+            T,
+            |e| matches!(e, LinkEvent::StatusText { text, .. } if text == &said),
+        )
+        .expect("companion reports the failsafe's STATUSTEXT");
     }
     // And the earlier mode/arming changes were reported in order.
     let changes: Vec<String> = link
@@ -342,24 +410,13 @@ fn px4_offboard_needs_a_setpoint_stream_first() {
 
 #[test]
 fn px4_engage_reads_com_of_loss_t() {
-    // Wall-clock waits against the emulated autopilot: judged on an attempt the host ran through.
-    osprey_sitl::host::unless_host_paused(
-        "px4_engage_reads_com_of_loss_t",
-        3,
-        px4_engage_reads_com_of_loss_t_once,
-    );
-}
-
-fn px4_engage_reads_com_of_loss_t_once() {
-    let fc = spawn_fc(fc_cfg(Personality::Px4).with_param("COM_OF_LOSS_T", 0.7));
+    let fc = spawn_sim(fc_cfg(Personality::Px4).with_param("COM_OF_LOSS_T", 0.7));
     let link = link_to(&fc, AutopilotProfile::Px4);
     link.wait_for_autopilot(T).unwrap();
-    std::thread::scope(|s| {
-        let h = s.spawn(|| stream_until(&link, 0, |n| n >= 40));
-        std::thread::sleep(Duration::from_millis(200));
-        link.engage().unwrap();
-        h.join().unwrap();
-    });
+    // OFFBOARD needs a running stream: 0.2 s of it on the emulator's clock, then engage.
+    let mut sim = Sim::new(&link, &fc);
+    sim.stream_for(0.2);
+    link.engage().unwrap();
     // PX4 sends this FLOAT parameter as is; 0.7 survives f32.
     assert_eq!(link.offboard_loss_timeout_s(), Some(f64::from(0.7f32)));
 }
@@ -412,11 +469,12 @@ fn ardupilot_with_guid_options_0_refuses_to_arm_and_says_set_8() {
 #[test]
 fn ardupilot_without_bit_3_would_read_thrust_as_climb_rate() {
     // What the refusal protects against, shown on the emulator: same message, other meaning.
-    let fc = spawn_fc(fc_cfg(Personality::Ardupilot));
+    let fc = spawn_sim(fc_cfg(Personality::Ardupilot));
     let link = link_to(&fc, AutopilotProfile::Ardupilot);
     link.wait_for_autopilot(T).unwrap();
-    stream_until(&link, 0, |n| n >= 3);
-    wait_until("three setpoints", || fc.interpreted().len() >= 3);
+    // Three steps of the stream on the emulator's clock (each waits for its setpoint).
+    let mut sim = Sim::new(&link, &fc);
+    sim.stream_for(3.0 * STEP_S);
     let i = fc.interpreted();
     assert_eq!(i.len(), 3);
     assert!(
@@ -513,17 +571,10 @@ fn signed_link_end_to_end_and_key_file_mode_checked() {
 
 #[test]
 fn gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed() {
-    // Wall-clock waits against the emulated autopilot: judged on an attempt the host ran through.
-    osprey_sitl::host::unless_host_paused(
-        "gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed",
-        3,
-        gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed_once,
-    );
-}
-
-fn gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed_once() {
+    // On the emulator's simulated clock: nothing here needs its time to pass (it greets the
+    // link at once and handles what arrives at once).
     for allow in [false, true] {
-        let fc = spawn_fc(fc_cfg(Personality::Px4));
+        let fc = spawn_sim(fc_cfg(Personality::Px4));
         let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();
         gcs.set_read_timeout(Some(Duration::from_millis(50)))
             .unwrap();
@@ -588,12 +639,22 @@ fn gcs_routing_passes_commands_and_blocks_setpoints_unless_allowed_once() {
         ));
         let sp = setpoint::attitude_target(&setpoint_k(3), 1, 1, 0).unwrap();
         send(&MavMessage::SET_ATTITUDE_TARGET(sp.clone()));
-        std::thread::sleep(Duration::from_millis(300));
+        // Then the GCS's heartbeat, which the router always forwards: the router handles the
+        // GCS's datagrams in order on one thread and the link forwards them in order on one
+        // socket, so once the emulator has the heartbeat it has everything that was let
+        // through before it, and the router has counted what it blocked.
+        send(&gcs_heartbeat_msg());
+        wait_until("the GCS's heartbeat, forwarded after the rest", || {
+            fc.received()
+                .iter()
+                .any(|r| r.sysid == 255 && matches!(r.msg, MavMessage::HEARTBEAT(_)))
+        });
         let from_gcs: Vec<_> = fc
             .received()
             .into_iter()
-            .filter(|r| r.sysid == 255)
+            .filter(|r| r.sysid == 255 && !matches!(r.msg, MavMessage::HEARTBEAT(_)))
             .collect();
+        assert_eq!(from_gcs.len(), 1 + usize::from(allow), "{from_gcs:?}");
         assert!(
             from_gcs
                 .iter()
@@ -658,6 +719,14 @@ fn px4_fuses_vision_odometry_and_ignores_mocap_typed_odometry() {
     assert_eq!(fc.vision_not_fused(), 5);
 }
 
+/// A ground station's HEARTBEAT.
+fn gcs_heartbeat_msg() -> MavMessage {
+    MavMessage::HEARTBEAT(mavlink::dialects::ardupilotmega::HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_GCS,
+        ..mavlink::dialects::ardupilotmega::HEARTBEAT_DATA::DEFAULT
+    })
+}
+
 /// One HEARTBEAT from system `sysid` (a GCS), from its own socket.
 fn gcs_heartbeat(fc: &FlightController, sysid: u8) {
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -667,12 +736,17 @@ fn gcs_heartbeat(fc: &FlightController, sysid: u8) {
         component_id: 190,
         sequence: 0,
     };
-    let hb = MavMessage::HEARTBEAT(mavlink::dialects::ardupilotmega::HEARTBEAT_DATA {
-        mavtype: MavType::MAV_TYPE_GCS,
-        ..mavlink::dialects::ardupilotmega::HEARTBEAT_DATA::DEFAULT
-    });
-    mavlink::write_v2_msg(&mut out, h, &hb).unwrap();
+    mavlink::write_v2_msg(&mut out, h, &gcs_heartbeat_msg()).unwrap();
     sock.send_to(&out, fc.local_addr()).unwrap();
+}
+
+/// The HEARTBEATs the emulator has received from system `sysid`, with its clock at each, s.
+fn heartbeats_from(fc: &FlightController, sysid: u8) -> Vec<f64> {
+    fc.received()
+        .iter()
+        .filter(|r| r.sysid == sysid && matches!(r.msg, MavMessage::HEARTBEAT(_)))
+        .map(|r| r.t_s)
+        .collect()
 }
 
 /// ArduPilot's GCS failsafe as real ArduPilot SITL showed it with `hw/ardupilot.parm`
@@ -682,69 +756,75 @@ fn gcs_heartbeat(fc: &FlightController, sysid: u8) {
 /// companion's, system 1) do not count.
 #[test]
 fn ardupilot_gcs_failsafe_lands_when_its_gcs_heartbeat_stops_and_refuses_arming_until_it_returns() {
-    osprey_sitl::host::unless_host_paused("ardupilot_gcs_failsafe", 3, || {
-        // Disabled (ArduPilot's default): a GCS seen and gone does nothing.
-        let fc = spawn_fc(
-            fc_cfg(Personality::Ardupilot)
-                .with_param("MAV_GCS_SYSID", 7.0)
-                .with_param("FS_GCS_TIMEOUT", 0.3),
-        );
-        gcs_heartbeat(&fc, 7);
-        std::thread::sleep(Duration::from_millis(600));
-        assert!(
-            !fc.statustexts_sent()
-                .iter()
-                .any(|t| t.contains("GCS Failsafe")),
-            "{:?}",
-            fc.statustexts_sent()
-        );
+    // On the emulator's simulated clock: FS_GCS_TIMEOUT is judged on it, to its sub-step.
+    let gcs_failsafe_said = |fc: &FlightController| {
+        fc.statustexts_sent()
+            .iter()
+            .any(|t| t.contains("GCS Failsafe"))
+    };
+    // Disabled (ArduPilot's default): a GCS seen and gone does nothing, however long gone.
+    let fc = spawn_sim(
+        fc_cfg(Personality::Ardupilot)
+            .with_param("MAV_GCS_SYSID", 7.0)
+            .with_param("FS_GCS_TIMEOUT", 0.3),
+    );
+    gcs_heartbeat(&fc, 7);
+    wait_until("the GCS's heartbeat", || heartbeats_from(&fc, 7).len() == 1);
+    // Ten times FS_GCS_TIMEOUT without another.
+    fc.advance_to(3.0, SUBSTEP_S).unwrap();
+    assert!(!gcs_failsafe_said(&fc), "{:?}", fc.statustexts_sent());
 
-        let fc = spawn_fc(
-            fc_cfg(Personality::Ardupilot)
-                .with_param("GUID_OPTIONS", 8.0)
-                .with_param("GUID_TIMEOUT", 30.0)
-                .with_param("FS_GCS_ENABLE", 5.0)
-                .with_param("FS_GCS_TIMEOUT", 1.5)
-                .with_param("MAV_GCS_SYSID", 7.0),
-        );
-        gcs_heartbeat(&fc, 7);
-        let seen = Instant::now();
-        let link = link_to(&fc, AutopilotProfile::Ardupilot);
-        link.wait_for_autopilot(T).unwrap();
-        std::thread::scope(|s| {
-            let streamer = s.spawn(|| {
-                stream_until(&link, 0, |n| {
-                    !fc.failsafes().is_empty() || n > 250 // 5 s at 50 Hz
-                })
-            });
-            std::thread::sleep(Duration::from_millis(200));
-            link.engage().unwrap();
-            link.arm().unwrap();
-            streamer.join().unwrap();
-        });
-        let f = fc.failsafes();
-        assert_eq!(f.len(), 1, "{f:?}");
-        assert_eq!(f[0].reason, "GCS Failsafe - Landing");
-        assert_eq!(fc.custom_mode(), 9, "LAND");
-        let after = seen.elapsed().as_secs_f64();
-        assert!(after >= 1.5, "{after} s after the GCS's heartbeat");
-        // On the ground (disarmed), arming is refused while the failsafe is on…
-        link.disarm().unwrap();
-        assert!(link.arm().is_err());
-        assert!(!fc.armed());
-        assert!(
-            fc.statustexts_sent()
-                .iter()
-                .any(|t| t == "Arm: GCS failsafe on"),
-            "{:?}",
-            fc.statustexts_sent()
-        );
-        // …and the GCS's next heartbeat clears it.
-        gcs_heartbeat(&fc, 7);
-        wait_until("GCS Failsafe Cleared", || {
-            fc.statustexts_sent()
-                .iter()
-                .any(|t| t == "GCS Failsafe Cleared")
-        });
+    let fc = spawn_sim(
+        fc_cfg(Personality::Ardupilot)
+            .with_param("GUID_OPTIONS", 8.0)
+            .with_param("GUID_TIMEOUT", 30.0)
+            .with_param("FS_GCS_ENABLE", 5.0)
+            .with_param("FS_GCS_TIMEOUT", 1.5)
+            .with_param("MAV_GCS_SYSID", 7.0),
+    );
+    gcs_heartbeat(&fc, 7);
+    wait_until("the GCS's heartbeat", || heartbeats_from(&fc, 7).len() == 1);
+    let seen_s = heartbeats_from(&fc, 7)[0];
+    let link = link_to(&fc, AutopilotProfile::Ardupilot);
+    link.wait_for_autopilot(T).unwrap();
+    let mut sim = Sim::new(&link, &fc);
+    sim.stream_for(0.2);
+    link.engage().unwrap();
+    link.arm().unwrap();
+    // The companion's own heartbeats (system 1) go on meanwhile: they do not count.
+    sim.stream_until(5.0, "the GCS failsafe", |s| !s.fc.failsafes().is_empty());
+    let f = fc.failsafes();
+    assert_eq!(f.len(), 1, "{f:?}");
+    assert_eq!(f[0].reason, "GCS Failsafe - Landing");
+    assert_eq!(fc.custom_mode(), 9, "LAND");
+    let after = f[0].t_s - seen_s;
+    assert!(
+        after > 1.5 && after <= 1.5 + SUBSTEP_S + 1e-9,
+        "{after} s after the GCS's heartbeat (FS_GCS_TIMEOUT 1.5 s)"
+    );
+    // On the ground (disarmed), arming is refused while the failsafe is on…
+    link.disarm().unwrap();
+    assert!(link.arm().is_err());
+    assert!(!fc.armed());
+    assert!(
+        fc.statustexts_sent()
+            .iter()
+            .any(|t| t == "Arm: GCS failsafe on"),
+        "{:?}",
+        fc.statustexts_sent()
+    );
+    // …and the GCS's next heartbeat clears it, at the emulator's next step.
+    let cleared = |fc: &FlightController| {
+        fc.statustexts_sent()
+            .iter()
+            .any(|t| t == "GCS Failsafe Cleared")
+    };
+    sim.idle();
+    assert!(!cleared(&fc), "cleared without a heartbeat");
+    gcs_heartbeat(&fc, 7);
+    wait_until("the GCS's second heartbeat", || {
+        heartbeats_from(&fc, 7).len() == 2
     });
+    sim.idle();
+    assert!(cleared(&fc), "{:?}", fc.statustexts_sent());
 }
