@@ -78,6 +78,16 @@ fn unsigned(sys: u8, comp: u8, msg: &MavMessage) -> Vec<u8> {
     buf[..n].to_vec()
 }
 
+/// A frame from (1, 1) whose CRC is wrong: the link counts it (`bad_crc`) and uses nothing
+/// of it. Sent by the rogue after its other frames, it marks their end: the link reads one
+/// socket in order, so once it has counted the marker it has handled everything before it.
+fn bad_crc_marker() -> Vec<u8> {
+    let mut f = unsigned(1, 1, &named_value(999));
+    let last = f.len() - 1;
+    f[last] ^= 0xFF;
+    f
+}
+
 /// A frame signed with `key` on `link_id` at the current time.
 fn signed(key: [u8; 32], link_id: u8, sys: u8, comp: u8, msg: &MavMessage) -> Vec<u8> {
     let mut buf = [0u8; MAX_FRAME_LEN];
@@ -176,22 +186,49 @@ fn given_both_ends_signing_when_a_rogue_sends_unsigned_forged_and_replayed_frame
         let f = signed(key, 0, 1, 1, &named_value(200 + i as u32));
         r.send_to(&with_timestamp(key, f, 1 + i), to_link).unwrap();
     }
+    r.send_to(&bad_crc_marker(), to_link).unwrap();
+    let refused = (n_unsigned, n_forged, n_old);
+    wait_until(
+        "the link to count the refused frames and the marker after them",
+        || {
+            let s = link.stats().rx;
+            s.bad_crc >= 1
+                && s.unsigned_rejected >= refused.0
+                && s.bad_signature >= refused.1
+                && s.replayed >= refused.2
+        },
+    );
+    let s = link.stats().rx;
+    assert_eq!((s.unsigned_rejected, s.bad_signature, s.replayed), refused);
+    // A refused frame redirects nothing: Osprey still answers the autopilot.
+    assert_eq!(link.peer(), Some(fc.local_addr()));
+    assert_eq!(link.message_count(251), 0);
+
     // A fresh, valid frame on a new stream is accepted once; sent again, it is a replay.
     let fresh = signed(key, 7, 1, 1, &named_value(300));
     for _ in 0..3 {
         r.send_to(&fresh, to_link).unwrap();
     }
+    r.send_to(&bad_crc_marker(), to_link).unwrap();
 
     // Then: Osprey drops every one of them, counts each kind, and takes only the fresh one.
     let want = (n_unsigned, n_forged, n_old + 2);
-    wait_until("the link to count the rogue frames", || {
-        let s = link.stats().rx;
-        (s.unsigned_rejected, s.bad_signature, s.replayed) >= want
-    });
-    std::thread::sleep(Duration::from_millis(200));
+    wait_until(
+        "the link to count the replays and the marker after them",
+        || {
+            let s = link.stats().rx;
+            s.bad_crc >= 2 && s.replayed >= want.2
+        },
+    );
     let s = link.stats().rx;
     assert_eq!((s.unsigned_rejected, s.bad_signature, s.replayed), want);
     assert_eq!(link.message_count(251), 1);
+    // Correctly signed, the fresh frame made its sender the link's peer (ids and the key are
+    // all there is to tell the autopilot by), until the autopilot's next frame — it streams
+    // at 50 Hz — took the peer back.
+    wait_until("the autopilot's next frame to take the peer back", || {
+        link.peer() == Some(fc.local_addr())
+    });
 
     // When: the rogue sends the autopilot setpoints as Osprey (1, 191), unsigned, forged and
     // replayed.
@@ -209,8 +246,8 @@ fn given_both_ends_signing_when_a_rogue_sends_unsigned_forged_and_replayed_frame
     assert_eq!(fc.security_counts().signing_rejected, 3);
     assert_eq!(fc.setpoints_received(), 0);
 
-    // And the real session is intact: the rogue became neither side's peer (Osprey still
-    // answers the autopilot), a signed setpoint flies and a command still gets its ACK.
+    // And the real session is intact: Osprey answers the autopilot, a signed setpoint flies
+    // and a command still gets its ACK.
     assert_eq!(link.peer(), Some(fc.local_addr()));
     link.send_attitude_target(&attitude_sp()).unwrap();
     assert!(fc.wait_for_setpoint(0, T), "Osprey's own setpoint arrives");
@@ -268,12 +305,15 @@ fn given_frames_from_other_ids_then_the_link_and_the_autopilot_count_and_ignore_
         r.send_to(&unsigned(sys, comp, &rolled), to_link).unwrap();
         r.send_to(&unsigned(sys, comp, &ack), to_link).unwrap();
     }
+    r.send_to(&bad_crc_marker(), to_link).unwrap();
     // Then: none of it is used, and each is counted by kind.
-    wait_until("the link to count foreign frames", || {
-        let s = link.stats();
-        s.unexpected_component >= 4 && s.unexpected_sysid >= 2
-    });
-    std::thread::sleep(Duration::from_millis(100));
+    wait_until(
+        "the link to count foreign frames and the marker after them",
+        || {
+            let s = link.stats();
+            s.unexpected_component >= 4 && s.unexpected_sysid >= 2 && s.rx.bad_crc >= 1
+        },
+    );
     let s = link.stats();
     assert_eq!((s.unexpected_component, s.unexpected_sysid), (4, 2));
     assert!(link.telemetry().attitude.is_none());
@@ -335,6 +375,14 @@ fn gcs_send(gcs: &UdpSocket, to: SocketAddr, msg: &MavMessage) {
     };
     mavlink::write_v2_msg(&mut out, h, msg).unwrap();
     gcs.send_to(&out, to).unwrap();
+}
+
+/// A ground station's HEARTBEAT.
+fn gcs_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(mavlink::dialects::ardupilotmega::HEARTBEAT_DATA {
+        mavtype: mavlink::dialects::ardupilotmega::MavType::MAV_TYPE_GCS,
+        ..mavlink::dialects::ardupilotmega::HEARTBEAT_DATA::DEFAULT
+    })
 }
 
 fn command(cmd: MavCmd, p1: f32, p2: f32, p3: f32) -> MavMessage {
@@ -420,13 +468,17 @@ fn given_a_gcs_route_then_arming_offboard_and_setpoints_pass_only_when_the_confi
         for m in flying.iter().chain(&starting).chain(&taking_over) {
             gcs_send(&gcs, osprey, m);
         }
+        // Then the GCS's heartbeat, which always passes: the router handles the GCS's
+        // datagrams in order on one thread and the link forwards them in order on one
+        // socket, so once the emulator has it, it has everything let through before it.
+        gcs_send(&gcs, osprey, &gcs_heartbeat());
 
         // Then: take-over always reaches the autopilot; the rest only when allowed, and
         // what is blocked is counted by kind.
         let from_gcs = || -> Vec<MavMessage> {
             fc.received()
                 .into_iter()
-                .filter(|r| r.sysid == 255)
+                .filter(|r| r.sysid == 255 && !matches!(r.msg, MavMessage::HEARTBEAT(_)))
                 .map(|r| r.msg)
                 .collect()
         };
@@ -436,8 +488,11 @@ fn given_a_gcs_route_then_arming_offboard_and_setpoints_pass_only_when_the_confi
             } else {
                 0
             };
-        wait_until("the GCS's frames to arrive", || from_gcs().len() >= expect);
-        std::thread::sleep(Duration::from_millis(200));
+        wait_until("the GCS's heartbeat, forwarded after the rest", || {
+            fc.received()
+                .iter()
+                .any(|r| r.sysid == 255 && matches!(r.msg, MavMessage::HEARTBEAT(_)))
+        });
         let got = from_gcs();
         assert_eq!(got.len(), expect, "allow = {allow}: {got:?}");
         for m in &taking_over {
