@@ -117,6 +117,37 @@ fn connect_by_hand(scfg: &MotiveConfig) -> (NatNetClient, MotiveServer) {
     (client, answering.join().unwrap())
 }
 
+/// Wait until the client's sockets hold at least `bytes`, by the kernel's accounting
+/// (`SO_MEMINFO`): loopback usually queues a datagram before `send_to` returns, but a busy
+/// host can leave that to its softirq thread.
+fn wait_queued_bytes(client: &NatNetClient, bytes: u64, what: &str) {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let q = client
+            .queued_bytes()
+            .expect("the kernel reports queued bytes (Linux)");
+        if q >= bytes {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{what}: {q} of {bytes} bytes queued after 5 s"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// Send the next frame, which must go out as exactly one datagram, onto the client's empty
+/// sockets, and return the bytes the kernel charges for it: every datagram of a frame
+/// (frames of these bodies are all one length) is charged the same, so N of them queued
+/// show as N times this.
+fn datagram_charge(client: &NatNetClient, server: &mut MotiveServer) -> u64 {
+    assert_eq!(client.queued_bytes(), Some(0), "the sockets start empty");
+    assert!(server.send_next_frame().unwrap());
+    wait_queued_bytes(client, 1, "the first frame");
+    client.queued_bytes().unwrap()
+}
+
 fn frames(client: &mut NatNetClient, n: usize) -> Vec<Received> {
     let deadline = Instant::now() + Duration::from_secs(10);
     let mut out = Vec::new();
@@ -581,12 +612,17 @@ fn given_a_second_of_queued_frames_when_drained_then_only_the_newest_is_handed_o
         ..server_cfg(28220, Transport::Unicast)
     };
     let (mut client, mut server) = connect_by_hand(&scfg);
-    // 240 frames queue on the client's socket, unread.
-    for _ in 0..240 {
+    // 240 frames queue on the client's socket, unread, until the kernel has all of them.
+    let per = datagram_charge(&client, &mut server);
+    for _ in 1..240 {
         assert!(server.send_next_frame().unwrap());
     }
+    wait_queued_bytes(&client, 240 * per, "240 frames");
+    // The reader's stall (the thing measured, not a wait: every frame is already queued).
+    let stall = Instant::now();
     std::thread::sleep(Duration::from_millis(50));
     let before = client.counters().clone();
+    let stalled_s = stall.elapsed().as_secs_f64();
     let r = client.drain().unwrap().expect("a frame");
     let st = client.last_drain();
     assert_eq!(r.frame.frame_number, 239, "the newest frame");
@@ -598,8 +634,13 @@ fn given_a_second_of_queued_frames_when_drained_then_only_the_newest_is_handed_o
         239
     );
     assert_eq!(client.counters().frames, before.frames + 1, "one decode");
-    // It waited at least the 50 ms above: its age says so.
-    assert!(r.queue_delay_s >= 0.049, "{}", r.queue_delay_s);
+    // It waited at least the stall: its age says so (the stall is timed on the monotonic
+    // clock, the age on the kernel's realtime one; 1 ms covers their rates' difference).
+    assert!(
+        r.queue_delay_s >= stalled_s - 1e-3,
+        "queue delay {} s, stall {stalled_s} s",
+        r.queue_delay_s
+    );
     // The same frames again (a duplicating network): nothing new, all duplicates or older.
     for _ in 0..3 {
         server.send_next_frame().unwrap();
@@ -625,10 +666,19 @@ fn given_a_stall_with_every_frame_queued_twice_then_each_second_copy_is_a_duplic
         ..server_cfg(28230, multicast(23))
     };
     let (mut client, mut server) = connect_by_hand(&scfg);
+    // What the kernel charges one datagram of a frame: one frame sent multicast only (the
+    // unicast copy off for it), then read out again.
+    server.config_mut().also_unicast = false;
+    let per = datagram_charge(&client, &mut server);
+    let r = client.drain().unwrap().expect("the first frame");
+    assert_eq!(r.frame.frame_number, 0);
+    assert_eq!(client.queued_bytes(), Some(0));
+    server.config_mut().also_unicast = true;
+    // Frames 1 to 600, each on both sockets, until the kernel has queued all 1200 datagrams.
     for _ in 0..600 {
         assert!(server.send_next_frame().unwrap());
     }
-    std::thread::sleep(Duration::from_millis(50));
+    wait_queued_bytes(&client, 1200 * per, "600 frames, twice");
     let before = client.counters().clone();
     let mut got = Vec::new();
     while let Some(r) = client.recv_frame(Duration::from_millis(100)).unwrap() {
@@ -637,7 +687,7 @@ fn given_a_stall_with_every_frame_queued_twice_then_each_second_copy_is_a_duplic
     let c = client.counters();
     assert_eq!(
         got,
-        (0..600).collect::<Vec<_>>(),
+        (1..=600).collect::<Vec<_>>(),
         "every frame once, in order"
     );
     assert_eq!(c.frames_duplicate - before.frames_duplicate, 600, "{c:?}");

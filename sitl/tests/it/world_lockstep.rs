@@ -486,6 +486,8 @@ fn given_a_realtime_world_that_fell_behind_then_it_drops_the_time_and_paces_on()
         world.step_mocap_period().unwrap();
     }
     assert_eq!(world.stats().fell_behind, 0);
+    // The stall under test, not a wait for anything: the world is not stepped for 400 ms of
+    // the wall clock its realtime pacing follows.
     std::thread::sleep(Duration::from_millis(400));
     let f = world.step_mocap_period().unwrap();
     assert!(f.late_s >= 0.39, "late {} s", f.late_s);

@@ -603,31 +603,94 @@ mod tests {
         assert!(!wait_readable(&[&rx], Duration::from_millis(5)).unwrap());
     }
 
+    /// Linux turns arrival stamping on lazily: the first socket on the host that asks for
+    /// stamps schedules the switch on a work queue, and until it has run a datagram is stamped
+    /// when it is read (queue delay ≈ 0; a loaded machine once delayed the switch past 30 ms).
+    /// Probe until a datagram's stamp shows the time it demonstrably sat in the queue, so
+    /// that the tests judge what a stamp measures, not whether the switch has run yet.
+    #[cfg(target_os = "linux")]
+    fn until_arrival_stamps_are_on(tx: &UdpSocket, rx: &mut StampedSocket) {
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        let mut buf = [0u8; 64];
+        loop {
+            tx.send(b"probe").unwrap();
+            assert!(wait_readable(&[rx], Duration::from_secs(1)).unwrap());
+            // Readable: it arrived before this.
+            let queued_ns = sys::realtime_ns();
+            std::thread::sleep(Duration::from_millis(2));
+            let read_ns = sys::realtime_ns();
+            let d = rx.try_recv(&mut buf).unwrap().unwrap();
+            if d.queue_delay_s >= (read_ns - queued_ns) as f64 * 1e-9 {
+                return;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "no datagram's stamp showed its time in the queue within 5 s (the last: \
+                 queue delay {} s): arrival stamps are off or not read",
+                d.queue_delay_s
+            );
+        }
+    }
+
+    /// Send `msgs` (all of one length) and wait until the kernel has queued every one of
+    /// them: loopback usually queues a datagram before `send` returns, but a busy host can
+    /// leave that to its softirq thread. The kernel counts queued bytes (`SO_MEMINFO`), each
+    /// datagram of one length at the same true size, which the first, sent alone, gives.
+    /// Where the kernel does not count, the first is awaited and the rest just sent.
+    fn send_all_queued(tx: &UdpSocket, rx: &StampedSocket, msgs: &[Vec<u8>]) {
+        assert!(msgs.iter().all(|m| m.len() == msgs[0].len()));
+        assert_eq!(rx.queued_bytes().unwrap_or(0), 0, "the queue starts empty");
+        tx.send(&msgs[0]).unwrap();
+        assert!(wait_readable(&[rx], Duration::from_secs(1)).unwrap());
+        let per = rx.queued_bytes();
+        for m in &msgs[1..] {
+            tx.send(m).unwrap();
+        }
+        let Some(per) = per else { return };
+        let want = per * msgs.len() as u64;
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        while rx.queued_bytes().unwrap_or(0) < want {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{:?} of {want} bytes ({} datagrams) queued after 5 s",
+                rx.queued_bytes(),
+                msgs.len()
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Sleep `ms` (the dwell a stamp must show) and return how long it took on the kernel
+    /// stamps' clock (CLOCK_REALTIME), s.
+    fn dwell(ms: u64) -> f64 {
+        let from = sys::realtime_ns();
+        std::thread::sleep(Duration::from_millis(ms));
+        (sys::realtime_ns() - from) as f64 * 1e-9
+    }
+
     #[cfg(target_os = "linux")]
     #[test]
     fn given_a_datagram_left_queued_then_its_queue_delay_is_how_long_it_waited() {
         let (tx, mut rx) = pair();
         assert_eq!(rx.arrival_source(), ArrivalSource::Kernel);
-        // Linux turns arrival stamping on lazily: the first socket on the host that asks
-        // for stamps schedules the switch on a work queue, and until it has run a datagram
-        // is stamped when it is read. Let it run (a loaded machine delayed it past the
-        // 30 ms below once) before judging what a stamp measures.
+        until_arrival_stamps_are_on(&tx, &mut rx);
         let mut buf = [0u8; 64];
-        tx.send(b"warm-up").unwrap();
-        assert!(wait_readable(&[&rx], Duration::from_secs(1)).unwrap());
-        assert!(rx.try_recv(&mut buf).unwrap().is_some());
-        std::thread::sleep(Duration::from_millis(200));
         tx.send(b"first").unwrap();
         assert!(wait_readable(&[&rx], Duration::from_secs(1)).unwrap());
         let queued = rx.queued_bytes().unwrap();
         assert!(queued >= 5, "{queued} bytes queued");
-        std::thread::sleep(Duration::from_millis(30));
+        // Queued (readable) before the dwell began: its stamp must show all of the dwell.
+        let dwell_s = dwell(30);
         let d = rx.try_recv(&mut buf).unwrap().unwrap();
         assert_eq!(&buf[..d.len], b"first");
         assert_eq!(d.src, tx.local_addr().unwrap());
         assert_eq!(d.arrival, ArrivalSource::Kernel);
-        // It sat in the queue for the 30 ms sleep (and not much more on a quiet machine).
-        assert!(d.queue_delay_s >= 0.029, "{}", d.queue_delay_s);
+        // It sat in the queue for the dwell (and not much more on a quiet machine).
+        assert!(
+            d.queue_delay_s >= dwell_s,
+            "{} < {dwell_s}",
+            d.queue_delay_s
+        );
         assert!(d.queue_delay_s < 5.0, "{}", d.queue_delay_s);
         assert!(!d.stamp_implausible);
         assert_eq!(rx.queued_bytes(), Some(0));
@@ -636,20 +699,15 @@ mod tests {
     #[test]
     fn given_more_queued_than_a_batch_then_batches_read_them_all_in_order_each_in_its_slot() {
         let (tx, mut rx) = pair();
-        let warm = b"warm-up";
-        tx.send(warm).unwrap();
-        assert!(wait_readable(&[&rx], Duration::from_secs(1)).unwrap());
-        let mut one = [0u8; 64];
-        assert!(rx.try_recv(&mut one).unwrap().is_some());
-        std::thread::sleep(Duration::from_millis(200));
+        #[cfg(target_os = "linux")]
+        until_arrival_stamps_are_on(&tx, &mut rx);
         let sent = MAX_BATCH + 4;
-        for i in 0..sent {
-            tx.send(format!("datagram {i:02}").as_bytes()).unwrap();
-        }
-        assert!(wait_readable(&[&rx], Duration::from_secs(1)).unwrap());
-        // Let the last one land before the read (loopback delivers at once; a slow host
-        // may not have queued all of them the moment the first is readable).
-        std::thread::sleep(Duration::from_millis(30));
+        let msgs: Vec<Vec<u8>> = (0..sent)
+            .map(|i| format!("datagram {i:02}").into_bytes())
+            .collect();
+        send_all_queued(&tx, &rx, &msgs);
+        // Every one is queued before the dwell begins: each stamp must show all of it.
+        let dwell_s = dwell(30);
         let mut bufs: Vec<Vec<u8>> = (0..MAX_BATCH + 2).map(|_| vec![0u8; 64]).collect();
         let mut got = Vec::new();
         let mut texts = Vec::new();
@@ -666,8 +724,12 @@ mod tests {
                 #[cfg(target_os = "linux")]
                 {
                     assert_eq!(d.arrival, ArrivalSource::Kernel);
-                    // Every one sat in the queue for the 30 ms sleep, by its own stamp.
-                    assert!(d.queue_delay_s >= 0.029, "{}", d.queue_delay_s);
+                    // Every one sat in the queue for the dwell, by its own stamp.
+                    assert!(
+                        d.queue_delay_s >= dwell_s,
+                        "{} < {dwell_s}",
+                        d.queue_delay_s
+                    );
                     assert!(d.queue_delay_s < 5.0, "{}", d.queue_delay_s);
                 }
             }
