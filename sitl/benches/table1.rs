@@ -89,7 +89,7 @@ fn coupled() -> ComputedTorque {
     ComputedTorque::new(
         &VehicleParams::default(),
         ComputedTorqueConfig::from_config(&Config::default()),
-        Box::new(|t| ([ARM_DOWN_RAD + 0.0175 * t, 0.0175 * t], [0.0175, 0.0175])),
+        std::sync::Arc::new(|t| ([ARM_DOWN_RAD + 0.0175 * t, 0.0175 * t], [0.0175, 0.0175])),
     )
     .expect("computed torque")
 }

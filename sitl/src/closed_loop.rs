@@ -22,12 +22,9 @@
 //! on its vertical-speed estimate) and, at `pilot_takeover_s`, leaves the companion's mode
 //! for a level hover of its own (an RC "altitude hold" in spirit).
 //!
-//! **Forks.** Training restarts every episode from one settled hover. [`Companion`] is not
-//! `Clone` (its controller is a trait object), but it is a pure function of its tick inputs:
-//! a loop built with [`ClosedLoop::recording`] keeps every tick's `(now, inputs)`, and
-//! [`ClosedLoop::fork`] rebuilds the companion from the same config and controller name and
-//! replays them, which gives the same companion bit for bit (tested below) at the cost of the
-//! ticks alone, without the plant.
+//! **Copies.** Training restarts every episode from one settled hover: a [`ClosedLoop`] is
+//! `Clone`, companion included (every position controller is, `CloneController`), and a
+//! copy flies on exactly as the original would (tested below).
 
 use std::collections::VecDeque;
 
@@ -115,8 +112,6 @@ pub enum LoopError {
     Companion(#[from] osprey::runtime::tick::TickError),
     #[error("closed loop: {0}")]
     Controller(#[from] registry::RegistryError),
-    #[error("closed loop: fork of a loop that does not record its ticks")]
-    NotRecording,
 }
 
 /// Everything of the loop but the companion (plain data, `Clone`).
@@ -147,21 +142,12 @@ struct Rig {
     counts: LinkCounts,
 }
 
-/// What a fork rebuilds the companion from.
-#[derive(Debug, Clone)]
-struct Recording {
-    cfg: Config,
-    controller: String,
-    ticks: Vec<(Stamp, TickInputs)>,
-}
-
 /// The plant, the mocap and setpoint queues, the emulated autopilot, the servos and the
 /// companion, stepped one physics step at a time (see the module docs).
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct ClosedLoop {
     rig: Rig,
     companion: Companion,
-    recording: Option<Recording>,
 }
 
 impl ClosedLoop {
@@ -207,36 +193,13 @@ impl ClosedLoop {
                 counts: LinkCounts::default(),
             },
             companion,
-            recording: None,
         }
     }
 
-    /// A loop whose companion flies the registry's `controller` with `cfg`, keeping every
-    /// tick so that it can be [forked](Self::fork).
-    pub fn recording(setup: LoopSetup, cfg: &Config, controller: &str) -> Result<Self, LoopError> {
+    /// A loop whose companion flies the registry's `controller` with `cfg`.
+    pub fn flying(setup: LoopSetup, cfg: &Config, controller: &str) -> Result<Self, LoopError> {
         let c = Companion::new(cfg, registry::build(controller, cfg)?, Stamp::ZERO)?;
-        let mut lp = Self::new(setup, c);
-        lp.recording = Some(Recording {
-            cfg: cfg.clone(),
-            controller: controller.to_string(),
-            ticks: Vec::new(),
-        });
-        Ok(lp)
-    }
-
-    /// A copy of this loop, companion included (rebuilt and replayed); the copy does not
-    /// record (it cannot be forked in turn).
-    pub fn fork(&self) -> Result<Self, LoopError> {
-        let r = self.recording.as_ref().ok_or(LoopError::NotRecording)?;
-        let mut c = Companion::new(&r.cfg, registry::build(&r.controller, &r.cfg)?, Stamp::ZERO)?;
-        for (now, inputs) in &r.ticks {
-            c.tick(*now, inputs);
-        }
-        Ok(Self {
-            rig: self.rig.clone(),
-            companion: c,
-            recording: None,
-        })
+        Ok(Self::new(setup, c))
     }
 
     pub fn plant(&self) -> &Plant {
@@ -455,9 +418,6 @@ impl ClosedLoop {
             r.counts.frames_dropped += 1;
         }
         let out = self.companion.tick(now, &inputs);
-        if let Some(rec) = &mut self.recording {
-            rec.ticks.push((now, inputs));
-        }
         r.last_tick = Some(now);
         if let Some(goal) = out.arm_goal_rad {
             r.arm_goal_rad = goal;

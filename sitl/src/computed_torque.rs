@@ -41,6 +41,8 @@
 //! a payload it was not told about shows as a steady force error that the small integral
 //! term removes slowly.
 
+use std::sync::Arc;
+
 use nalgebra::{UnitQuaternion, Vector3};
 use osprey::config::Config;
 use osprey::control::controller::PositionController;
@@ -57,7 +59,7 @@ use crate::plant::{Configuration, Matrix8, Model, Vector8, VehicleParams};
 pub const NAME: &str = "computed-torque";
 
 /// The arm's reference on the controller's clock: (η_d, η̇_d), rad and rad/s.
-pub type ArmReference = Box<dyn Fn(f64) -> ([f64; 2], [f64; 2]) + Send>;
+pub type ArmReference = Arc<dyn Fn(f64) -> ([f64; 2], [f64; 2]) + Send + Sync>;
 
 /// Gains and limits.
 #[derive(Debug, Clone, PartialEq)]
@@ -114,6 +116,7 @@ pub struct ModelTerms {
 }
 
 /// The coupled computed-torque position controller.
+#[derive(Clone)]
 pub struct ComputedTorque {
     cfg: ComputedTorqueConfig,
     model: Model,
@@ -348,7 +351,7 @@ pub fn for_scenario(
     ComputedTorque::new(
         &params,
         ComputedTorqueConfig::from_config(cfg),
-        Box::new(move |t| arm.reference(t)),
+        Arc::new(move |t| arm.reference(t)),
     )
     .map_err(|e| crate::fast::FastError::Setup {
         scenario: scenario.name.clone(),
@@ -365,7 +368,7 @@ mod tests {
         ComputedTorque::new(
             &VehicleParams::default(),
             ComputedTorqueConfig::from_config(&Config::default()),
-            Box::new(|_| ([ARM_DOWN_RAD, 0.0], [0.0; 2])),
+            Arc::new(|_| ([ARM_DOWN_RAD, 0.0], [0.0; 2])),
         )
         .unwrap()
     }
@@ -398,7 +401,7 @@ mod tests {
         let mut ct = ComputedTorque::new(
             &VehicleParams::default(),
             ComputedTorqueConfig::from_config(&Config::default()),
-            Box::new(|_| ([0.0, 0.0], [0.0; 2])),
+            Arc::new(|_| ([0.0, 0.0], [0.0; 2])),
         )
         .unwrap();
         let state = VehicleState::at_rest(Vector3::new(0.0, 0.0, 1.0));

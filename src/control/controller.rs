@@ -4,8 +4,10 @@
 use super::position::{PositionLaw, PositionOutput, PositionSetpoint};
 use super::{ControlError, VehicleState};
 
-/// A position controller: state + setpoint in, attitude + collective thrust out.
-pub trait PositionController: Send {
+/// A position controller: state + setpoint in, attitude + collective thrust out. Every one
+/// is `Clone` (through [`CloneController`]), so a loop that flies one can be copied whole —
+/// training starts each episode from a copy of one settled hover.
+pub trait PositionController: Send + CloneController {
     /// Short name used in scorecards and logs (`adaptive`, `backstepping`, `px4-cascade`, …).
     fn name(&self) -> &str;
 
@@ -22,6 +24,24 @@ pub trait PositionController: Send {
 
     /// Back to the initial estimates (before a new take-off).
     fn reset(&mut self);
+}
+
+/// A boxed copy of a controller: what makes `Box<dyn PositionController>` `Clone`. Given to
+/// every `Clone` controller by the blanket impl; nobody implements it by hand.
+pub trait CloneController {
+    fn clone_box(&self) -> Box<dyn PositionController>;
+}
+
+impl<T: PositionController + Clone + 'static> CloneController for T {
+    fn clone_box(&self) -> Box<dyn PositionController> {
+        Box::new(self.clone())
+    }
+}
+
+impl Clone for Box<dyn PositionController> {
+    fn clone(&self) -> Self {
+        self.clone_box()
+    }
 }
 
 impl PositionController for PositionLaw {

@@ -160,6 +160,7 @@ pub struct TickCounters {
 }
 
 /// The companion's state between ticks: estimator, controller, guards.
+#[derive(Clone)]
 pub struct Companion {
     est: MocapEstimator,
     controller: Box<dyn PositionController>,

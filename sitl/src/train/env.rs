@@ -335,9 +335,9 @@ impl World for HoverWorld {
 }
 
 /// The fast SITL's closed loop ([`crate::closed_loop`]: mocap → `Companion::tick` →
-/// autopilot → plant, servos on the arm) hovering at ζd; it records its ticks so that the
-/// settled hover can be forked for every episode.
-#[derive(Debug)]
+/// autopilot → plant, servos on the arm) hovering at ζd; every episode flies a copy of the
+/// settled hover.
+#[derive(Debug, Clone)]
 struct HoverSim {
     lp: ClosedLoop,
     world: HoverWorld,
@@ -376,7 +376,7 @@ impl HoverSim {
         );
         let thrust_norm = inner.thrust_model().normalised(params.total_mass_kg() * g);
         let hang = [eta0.x, eta0.y];
-        let lp = ClosedLoop::recording(
+        let lp = ClosedLoop::flying(
             LoopSetup {
                 plant,
                 inner,
@@ -405,15 +405,6 @@ impl HoverSim {
                 goal_rad: hang,
             },
             crashed: false,
-        })
-    }
-
-    /// A copy to fly an episode in (the companion replayed, [`ClosedLoop::fork`]).
-    fn fork(&self) -> Result<Self, EnvError> {
-        Ok(Self {
-            lp: self.lp.fork().map_err(|e| EnvError::Setup(e.to_string()))?,
-            world: self.world,
-            crashed: self.crashed,
         })
     }
 
@@ -548,7 +539,7 @@ impl ArmEnv {
         let p = settled.plant().params();
         let geom = ArmGeometry::new(p.arm.link1.length_m, p.arm.link2.length_m);
         Ok(Self {
-            sim: settled.fork()?,
+            sim: settled.clone(),
             settled,
             geom,
             rng: Rng::new(seed),
@@ -586,7 +577,7 @@ impl ArmEnv {
 
     /// Start an episode toward a given target.
     pub fn reset_to(&mut self, target_xz_m: [f64; 2]) -> Result<ArmObservation, EnvError> {
-        self.sim = self.settled.fork()?;
+        self.sim = self.settled.clone();
         self.sim.lp.set_rng(Rng::new(self.rng.next_u64()));
         self.episodes += 1;
         let mut settle = false;
@@ -803,14 +794,14 @@ mod tests {
     }
 
     #[test]
-    fn given_a_fork_when_both_fly_on_then_they_agree_bit_for_bit() {
-        // The companion is rebuilt and replayed, not copied: the fork must still be the same
-        // loop, or episodes would not start from the settled hover.
+    fn given_a_copy_when_both_fly_on_then_they_agree_bit_for_bit() {
+        // The companion's controller is a trait object, copied through `clone_box`: the copy
+        // must still be the same loop, or episodes would not start from the settled hover.
         let cfg = quick();
         let mut a = HoverSim::new(&cfg, Rng::new(5)).unwrap();
         let hang = [ARM_DOWN, 0.0];
         a.advance(hang, 2.0, &mut StepTruth::default());
-        let mut b = a.fork().unwrap();
+        let mut b = a.clone();
         let (mut ta, mut tb) = (StepTruth::default(), StepTruth::default());
         for goal in [[ARM_DOWN + 0.4, 0.3], [ARM_DOWN - 0.2, -0.5]] {
             a.advance(goal, 0.5, &mut ta);
@@ -824,8 +815,6 @@ mod tests {
         let m = |h: &HoverSim| h.lp.companion().controller().mass_estimate_kg();
         assert_eq!(m(&a), m(&b));
         assert_eq!(a.lp.companion().counters(), b.lp.companion().counters());
-        // A fork does not record: it cannot be forked in turn.
-        assert!(b.fork().is_err());
     }
 
     #[test]

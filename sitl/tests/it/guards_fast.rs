@@ -217,6 +217,7 @@ fn given_a_thrust_ceiling_below_hover_then_the_thrust_is_clamped_and_a_saturatio
 }
 
 /// The adaptive law until `after` updates, then garbage.
+#[derive(Clone)]
 struct GoesBad {
     inner: Box<dyn PositionController>,
     after: u64,
