@@ -13,13 +13,13 @@
 //! from the emulator), as the mocap would give.
 
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use nalgebra::{UnitQuaternion, Vector3};
 use osprey::config::AutopilotProfile;
 use osprey::frames::{EulerZxy, EulerZyx};
 use osprey::io::mavlink::setpoint::{AttitudeSetpoint, VisionPose};
-use osprey::io::mavlink::{Endpoint, FlightMode, Link, LinkEvent, LinkOptions};
+use osprey::io::mavlink::{Endpoint, FlightMode, Link, LinkEvent, LinkOptions, Telemetry};
 use osprey_sitl::coupling::ServoJoints;
 use osprey_sitl::fc::plant_vehicle::{PlantVehicle, PlantVehicleConfig};
 use osprey_sitl::fc::{FcConfig, FlightController, Personality};
@@ -86,6 +86,30 @@ fn truth(fc: &FlightController) -> Truth {
 }
 
 /// The emulator on its simulated clock, stepped by the test at 50 Hz of that clock.
+/// The link's telemetry once it has caught up with the emulator: each report at most
+/// `max_age_ms` behind the emulator's clock (50 ms: the 30 Hz LOCAL_POSITION_NED period and a
+/// sub-step). The emulator sent them as its clock moved; the link's thread reads them off the
+/// socket in wall time, and on a loaded machine a report read at once was found 0.17 m behind
+/// the plant it described.
+fn caught_up_telemetry(link: &Link, fc: &FlightController, max_age_ms: u32) -> Telemetry {
+    let now_ms = (fc.time_s() * 1e3) as u32;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let tel = link.telemetry();
+        let fresh = |ms: Option<u32>| ms.is_some_and(|ms| ms + max_age_ms >= now_ms);
+        if fresh(tel.attitude.map(|a| a.time_boot_ms))
+            && fresh(tel.local_position.map(|p| p.time_boot_ms))
+        {
+            return tel;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "telemetry never caught up with the emulator's {now_ms} ms: {tel:?}"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
 struct Sim<'a> {
     link: &'a Link,
     fc: &'a FlightController,
@@ -259,7 +283,7 @@ fn fly_and_failsafe(p: Personality, profile: AutopilotProfile) {
     // What the autopilot reports back is the plant: ATTITUDE_QUATERNION (50 Hz) is its
     // attitude in NED/FRD, nose down = negative MAVLink pitch; LOCAL_POSITION_NED is the
     // vision input (the plant's position, sent by this test) in NED.
-    let tel = link.telemetry();
+    let tel = caught_up_telemetry(&link, &fc, 50);
     let att = tel.attitude.expect("ATTITUDE_QUATERNION streamed");
     let reported = osprey::frames::world_flu_quat_from_ned_frd(&att.q_ned_frd);
     assert!(
